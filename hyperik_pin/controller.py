@@ -1,0 +1,241 @@
+"""The per-tick controller: kinematics once, tasks to matrices, a solver, a report."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .exceptions import StartStateError, TargetError
+from .kinematics import Kinematics
+from .model import RobotModel
+from .obstacles import DistanceEngine, Obstacle, ObstacleState
+from .solvers import Solution, get_solver
+from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
+from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
+
+#: Target provider: time [s] -> (position (3,), velocity (3,)) in the world [m, m/s].
+TargetFunction = Callable[[float], tuple[FloatArray, FloatArray]]
+
+INEQUALITY_METHODS = frozenset({"hqp"})
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Gains and options of the controller (every field has the YAML key of the same name).
+
+    Attributes:
+        dt: Control period [s].
+        pose_gain: K of the tip task [1/s].
+        joint_limit_band: β [rad]. joint_limit_gain: λ_JL [1/s].
+        joint_limit_activation: ``smooth`` | ``binary``.
+        max_joint_velocity: |qdot| bound [rad/s].
+        obstacle_gain: Escape-velocity gain [1/s] (recursive solvers).
+        obstacle_damper_gain: ξ [m/s] (hqp). obstacle_safety_fraction: d_s = fraction * d_m.
+        obstacle_combine: ``stack`` | ``sum``. obstacle_rows: ``per_obstacle`` | ``per_link``.
+        damping_epsilon, damping_max: Damped pseudo-inverse settings.
+        qp_backend: Backend of ``hqp``.
+    """
+
+    dt: float = 0.01
+    pose_gain: float = 10.0
+    joint_limit_band: float = 0.1
+    joint_limit_gain: float = 0.3
+    joint_limit_activation: Literal["smooth", "binary"] = "smooth"
+    max_joint_velocity: float = 2.0
+    obstacle_gain: float = 3.0
+    obstacle_damper_gain: float = 0.5
+    obstacle_safety_fraction: float = 0.5
+    obstacle_combine: Literal["stack", "sum"] = "stack"
+    obstacle_rows: Literal["per_obstacle", "per_link"] = "per_obstacle"
+    damping_epsilon: float = 0.02
+    damping_max: float = 0.02
+    qp_backend: str = "proxsuite"
+
+
+@dataclass(frozen=True)
+class TickReport:
+    """Everything measured in one tick (SPEC §7).
+
+    Attributes:
+        t: Time [s]. tip_position, target_position: [m], (3,). ee_error: |e| [m].
+        clearance: Per-obstacle minimum clearance [m], (O,). critical_link: (O,).
+        joint_activation: h_i, (n,). obstacle_activation: α_i, (O,).
+        solution: The solver's result with per-level reports.
+        solve_time_s: Wall time of the whole tick [s].
+        clearance_infeasible: The obstacle level could not keep a pair clear because
+            higher levels (joint limits) forbid it.
+    """
+
+    t: float
+    tip_position: FloatArray
+    target_position: FloatArray
+    ee_error: float
+    clearance: FloatArray
+    critical_link: np.ndarray
+    joint_activation: FloatArray
+    obstacle_activation: FloatArray
+    solution: Solution
+    solve_time_s: float
+    clearance_infeasible: bool = False
+    level_status: dict[str, str] = field(default_factory=dict)
+
+
+class Controller:
+    """Three strict priorities: joint limits, obstacles, tip pose.
+
+    Args:
+        robot: The robot.
+        obstacles: The world.
+        target: Time -> (target position, target velocity).
+        method: Registered solver name (``exact``, ``successive``, ``hqp``, baselines).
+        settings: Gains and options.
+        pose_task: Tip task (defaults to planar x-z position).
+        locked_joints: Joints whose velocity is forced to zero (faults).
+    """
+
+    def __init__(self, robot: RobotModel, obstacles: tuple[Obstacle, ...],
+                 target: TargetFunction, method: str = "exact",
+                 settings: ControllerSettings | None = None,
+                 pose_task: PoseTask | None = None,
+                 locked_joints: FloatArray | None = None) -> None:
+        self.robot = robot
+        self.obstacles = obstacles
+        self.target = target
+        self.method = method
+        self.settings = settings or ControllerSettings()
+        s = self.settings
+        options: dict[str, object] = {}
+        if method in ("exact", "successive"):
+            options = {"epsilon": s.damping_epsilon, "max_damping": s.damping_max}
+        elif method in INEQUALITY_METHODS:
+            options = {"backend": s.qp_backend}
+        self.solver = get_solver(method, **options)
+        self.kinematics = Kinematics(robot)
+        self.distances = DistanceEngine(obstacles, robot.segments.radius)
+        self.locked = (np.zeros(robot.nv, dtype=bool) if locked_joints is None
+                       else np.asarray(locked_joints, dtype=bool))
+        self.joint_task = JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
+                                         s.joint_limit_gain, s.max_joint_velocity,
+                                         s.joint_limit_activation, self.locked)
+        dm = np.array([o.critical_distance for o in obstacles])
+        di = np.array([o.influence_distance for o in obstacles])
+        self.obstacle_task = ObstacleAvoidanceTask(
+            dm, di, s.obstacle_safety_fraction * dm, s.obstacle_gain, s.obstacle_damper_gain,
+            s.obstacle_combine, s.obstacle_rows, "smooth")
+        self.pose_task = pose_task or PoseTask(gain=s.pose_gain)
+        self.uses_inequalities = method in INEQUALITY_METHODS
+        self.last_state: ObstacleState | None = None
+
+    def lock_joint(self, index: int) -> None:
+        """Force joint ``index`` to zero velocity from now on (a fault)."""
+        self.locked = self.locked.copy()
+        self.locked[index] = True
+        self.joint_task = JointLimitTask(
+            self.joint_task.lower, self.joint_task.upper, self.joint_task.band,
+            self.joint_task.gain, self.joint_task.max_velocity, self.joint_task.activation,
+            self.locked)
+
+    # ---------------------------------------------------------------- checking
+    def check_start(self, q: FloatArray, *, allow_penetration: bool = False) -> ObstacleState:
+        """Refuse a start outside the limits or inside an obstacle; returns the distances."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.robot.nv,) or not np.all(np.isfinite(q)):
+            raise StartStateError(f"q0 must be {self.robot.nv} finite angles, got shape "
+                                  f"{q.shape}")
+        bad = np.flatnonzero((q < self.robot.lower) | (q > self.robot.upper))
+        if bad.size:
+            i = int(bad[0])
+            raise StartStateError(
+                f"q0[{i}] = {q[i]:.6g} rad is outside the limits of joint "
+                f"{self.robot.joint_names[i]!r}: [{self.robot.lower[i]:.6g}, "
+                f"{self.robot.upper[i]:.6g}]")
+        self.kinematics.update(q)
+        state = ObstacleState.from_pairs(
+            self.distances.compute(self.kinematics.segment_start, self.kinematics.segment_end))
+        inside = np.flatnonzero(state.clearance < 0)
+        if inside.size and not allow_penetration:
+            k = int(inside[0])
+            raise StartStateError(
+                f"the start penetrates obstacle {self.obstacles[k].name!r}: clearance "
+                f"{state.clearance[k]:.4g} m at link {int(state.critical_link[k]) + 1} "
+                "(move q0, or allow it explicitly with allow_start_penetration: true)")
+        return state
+
+    # -------------------------------------------------------------------- tick
+    def build_problem(self, q: FloatArray, t: float) -> tuple[StackProblem, ObstacleState,
+                                                              FloatArray, FloatArray]:
+        """Kinematics, distances and all task matrices at (q, t), without solving."""
+        kin = self.kinematics
+        kin.update(q)
+        state = ObstacleState.from_pairs(
+            self.distances.compute(kin.segment_start, kin.segment_end))
+        target_pos, target_vel = self.target(t)
+        if not (np.all(np.isfinite(target_pos)) and np.all(np.isfinite(target_vel))):
+            raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
+        bounds = self.joint_task.bounds(kin.q, self.settings.dt)
+        if self.uses_inequalities:
+            obstacle_level = Level("obstacles", EqualityRows.empty(self.robot.nv),
+                                   self.obstacle_task.inequality_rows(kin, state))
+        else:
+            obstacle_level = Level("obstacles", self.obstacle_task.equality_rows(kin, state),
+                                   InequalityRows.empty(self.robot.nv))
+        pose = self.pose_task.equality_rows(kin, target_pos, target_vel)
+        pose_level = Level("pose", pose, InequalityRows.empty(self.robot.nv))
+        mid = np.where(self.robot.limited, 0.5 * (np.nan_to_num(self.robot.lower)
+                                                  + np.nan_to_num(self.robot.upper)), kin.q)
+        rest = -self.settings.joint_limit_gain * (kin.q - mid)
+        problem = StackProblem(bounds.lower, bounds.upper, (obstacle_level, pose_level),
+                               self.robot.joint_names, rest)
+        return problem, state, target_pos, bounds.activation
+
+    def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
+        """One control tick: joint velocity [rad/s] and the tick's report."""
+        start = time.perf_counter()
+        problem, state, target_pos, h = self.build_problem(q, t)
+        solution = self.solver.solve(problem)
+        qdot = solution.qdot
+        if not np.all(np.isfinite(qdot)):
+            # Never hand a non-finite command to a robot: hold still, say so.
+            qdot = np.zeros_like(qdot)
+        elapsed = time.perf_counter() - start
+        self.last_state = state
+        axes = list(self.pose_task.position_axes)
+        err = float(np.linalg.norm(target_pos[axes] - self.kinematics.tip_position[axes]))
+        alpha = self.obstacle_task.activations(state)
+        infeasible = self._clearance_infeasible(problem, state, qdot)
+        statuses = {r.name: r.status for r in solution.levels}
+        if infeasible:
+            statuses["obstacles"] = "infeasible"
+        return qdot, TickReport(t, self.kinematics.tip_position.copy(), target_pos.copy(), err,
+                                state.clearance.copy(), state.critical_link.copy(), h, alpha,
+                                solution, elapsed, infeasible, statuses)
+
+    def _clearance_infeasible(self, problem: StackProblem, state: ObstacleState,
+                              qdot: FloatArray) -> bool:
+        """True when a pair below d_m still closes in because the joint bounds forbid better.
+
+        Checked by asking, per such pair, whether any velocity inside the bounds would
+        open it: the best achievable rate is sum_j max(J_j lo_j, J_j hi_j).
+        """
+        critical = np.flatnonzero(state.clearance < self.obstacle_task.critical_distance)
+        if critical.size == 0:
+            return False
+        links = state.critical_link[critical]
+        jd = self.obstacle_task.reduced_jacobians(self.kinematics, links,
+                                                  state.link_point[critical],
+                                                  state.normal[critical])
+        rate = jd @ qdot
+        lo = np.nan_to_num(problem.lower, neginf=-1e9)
+        hi = np.nan_to_num(problem.upper, posinf=1e9)
+        best = np.sum(np.maximum(jd * lo, jd * hi), axis=1)
+        closing = (rate < 0) & (state.clearance[critical] + rate * self.settings.dt < 0)
+        return bool(np.any(closing & (best <= 1e-9)))
+
+    def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
+        """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""
+        q_next = np.asarray(q, dtype=float) + qdot * self.settings.dt
+        return np.clip(q_next, self.robot.lower, self.robot.upper)

@@ -1,0 +1,396 @@
+r"""Obstacles and link-obstacle distances (thesis §3.1.2, SPEC §3).
+
+Every link is a segment :math:`[a, b]` with a radius :math:`r` (a capsule). For each
+obstacle and each link the code gives the *clearance* (signed surface distance minus
+the link radius: negative = penetration), the critical point :math:`p_0` on the link,
+the matching point on the obstacle, and the unit direction :math:`n_0` in which moving
+:math:`p_0` increases the clearance (so :math:`J_{d0} = n_0^T J_0`, eq. 3.8).
+
+Two phases:
+
+* broad phase, vectorised over all (obstacle, link) pairs in numpy: an exact distance
+  for spheres and half-spaces (point-segment, eqs. 3.5-3.6), a lower bound for other
+  shapes; pairs farther than the influence distance stop here;
+* narrow phase on the near pairs: coal's GJK/EPA gives nearest points and normal for
+  repulsive shapes (sphere, capsule, box, half-space). Keep-in regions (attractive
+  spheres) have no coal query, so they are analytic: the farthest point of a segment from
+  a centre is one of its end points.
+
+Entrance zones (spheres) mark where an obstacle is not enforced: the parts of a link
+inside a zone are ignored for that obstacle. An attractive sphere *with* entrance zones
+is a shell with holes (SPEC §3): the part of a link outside the zones that is inside the
+sphere must stay inside, the part outside must stay outside.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .exceptions import ObstacleError
+from .stack import FloatArray
+
+ObstacleKind = Literal["repulsive_sphere", "attractive_sphere", "half_space",
+                       "repulsive_capsule", "repulsive_box"]
+
+_EPS = 1e-12
+
+
+def _vec3(value: object, what: str) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ObstacleError(f"{what} must be 3 finite numbers [m], got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True)
+class EntranceZone:
+    """A sphere inside which an obstacle is not enforced (an aperture)."""
+
+    center: FloatArray
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _vec3(self.center, "entrance zone center"))
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ObstacleError(f"entrance zone radius must be > 0 [m], got {self.radius!r}")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle.
+
+    Attributes:
+        name: Unique name, used in reports and run files.
+        kind: Shape and role; see :data:`ObstacleKind`.
+        center: Centre [m] (spheres, capsules, boxes) or a point on the plane (half-space).
+        radius: Sphere/capsule radius [m].
+        normal: Half-space: unit normal pointing *into* the free side.
+        half_extents: Box half sizes [m], shape (3,). Capsule: ``(0, 0, half_length)``.
+        rotation: Orientation of capsule/box, shape (3, 3).
+        critical_distance: :math:`d_m` [m].
+        influence_distance: :math:`d_i` [m], > :math:`d_m`.
+        excluded_links: Link indices (0-based) not checked against this obstacle.
+        entrance_zones: Where this obstacle is not enforced.
+    """
+
+    name: str
+    kind: ObstacleKind
+    center: FloatArray
+    critical_distance: float
+    influence_distance: float
+    radius: float = 0.0
+    normal: FloatArray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    half_extents: FloatArray = field(default_factory=lambda: np.zeros(3))
+    rotation: FloatArray = field(default_factory=lambda: np.eye(3))
+    excluded_links: frozenset[int] = frozenset()
+    entrance_zones: tuple[EntranceZone, ...] = ()
+
+    def __post_init__(self) -> None:
+        where = f"obstacle {self.name!r}"
+        object.__setattr__(self, "center", _vec3(self.center, f"{where}: center"))
+        dm, di = self.critical_distance, self.influence_distance
+        if not (math.isfinite(dm) and math.isfinite(di)) or dm < 0 or di <= dm:
+            raise ObstacleError(f"{where}: need 0 <= critical_distance < influence_distance, "
+                                f"got d_m={dm!r}, d_i={di!r}")
+        if self.kind in ("repulsive_sphere", "attractive_sphere", "repulsive_capsule"):
+            if not (math.isfinite(self.radius) and self.radius > 0):
+                raise ObstacleError(f"{where}: radius must be > 0 [m], got {self.radius!r}")
+        if self.kind == "half_space":
+            n = _vec3(self.normal, f"{where}: normal")
+            norm = float(np.linalg.norm(n))
+            if norm < 1e-9:
+                raise ObstacleError(f"{where}: normal must be non-zero")
+            object.__setattr__(self, "normal", n / norm)
+        if self.kind in ("repulsive_box", "repulsive_capsule"):
+            h = _vec3(self.half_extents, f"{where}: half_extents")
+            if self.kind == "repulsive_box" and np.any(h <= 0):
+                raise ObstacleError(f"{where}: box half_extents must be > 0, got {h.tolist()}")
+            if self.kind == "repulsive_capsule" and h[2] <= 0:
+                raise ObstacleError(f"{where}: capsule half_length must be > 0")
+            rot = np.asarray(self.rotation, dtype=float)
+            if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+                raise ObstacleError(f"{where}: rotation must be a 3x3 rotation matrix")
+        if self.kind not in ("repulsive_sphere", "attractive_sphere", "half_space",
+                             "repulsive_capsule", "repulsive_box"):
+            raise ObstacleError(f"{where}: unknown kind {self.kind!r}")
+
+    @property
+    def is_attractive(self) -> bool:
+        return self.kind == "attractive_sphere"
+
+    def bounding_radius(self) -> float:
+        """Radius of a sphere about ``center`` that contains the obstacle [m]."""
+        if self.kind in ("repulsive_sphere", "attractive_sphere"):
+            return self.radius
+        if self.kind == "repulsive_capsule":
+            return self.radius + float(self.half_extents[2])
+        if self.kind == "repulsive_box":
+            return float(np.linalg.norm(self.half_extents))
+        return math.inf
+
+    def coal_shape(self) -> object:
+        """The coal geometry and its placement for the narrow phase."""
+        import coal
+
+        if self.kind == "repulsive_sphere":
+            return coal.Sphere(self.radius)
+        if self.kind == "repulsive_capsule":
+            return coal.Capsule(self.radius, 2.0 * float(self.half_extents[2]))
+        if self.kind == "repulsive_box":
+            return coal.Box(*(2.0 * self.half_extents))
+        if self.kind == "half_space":
+            # coal's solid side is n.x <= d; ours is the side against the normal.
+            return coal.Halfspace(-self.normal, -float(self.normal @ self.center))
+        raise ObstacleError(f"obstacle {self.name!r}: kind {self.kind} has no coal shape")
+
+
+# --------------------------------------------------------------------------- geometry
+def closest_points_on_segments(point: FloatArray, starts: FloatArray,
+                               ends: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Closest point on each segment to one point, eqs. (3.5)-(3.6).
+
+    Args:
+        point: (3,). starts, ends: (L, 3).
+
+    Returns:
+        (closest points (L, 3), parameter t in [0, 1] (L,)).
+    """
+    v = ends - starts
+    w = point[None] - starts
+    vv = np.einsum("li,li->l", v, v)
+    t = np.clip(np.einsum("li,li->l", w, v) / np.maximum(vv, _EPS), 0.0, 1.0)
+    return starts + t[:, None] * v, t
+
+
+def _clip_outside_zones(a: FloatArray, b: FloatArray,
+                        zones: tuple[EntranceZone, ...]) -> list[tuple[float, float]]:
+    """Parameter intervals of segment [a, b] that lie outside every zone."""
+    intervals = [(0.0, 1.0)]
+    d = b - a
+    dd = float(d @ d)
+    for zone in zones:
+        f = a - zone.center
+        if dd < _EPS:
+            inside = float(f @ f) < zone.radius ** 2
+            intervals = [] if inside else intervals
+            continue
+        bq = 2.0 * float(f @ d)
+        cq = float(f @ f) - zone.radius ** 2
+        disc = bq * bq - 4.0 * dd * cq
+        if disc <= 0.0:
+            continue
+        sq = math.sqrt(disc)
+        t_in, t_out = (-bq - sq) / (2 * dd), (-bq + sq) / (2 * dd)
+        clipped: list[tuple[float, float]] = []
+        for lo, hi in intervals:
+            if t_in > lo:
+                clipped.append((lo, min(hi, t_in)))
+            if t_out < hi:
+                clipped.append((max(lo, t_out), hi))
+        intervals = [(lo, hi) for lo, hi in clipped if hi - lo > 1e-9]
+    return intervals
+
+
+@dataclass(frozen=True)
+class PairDistances:
+    """Distances of every (obstacle, link) pair.
+
+    Attributes:
+        clearance: Signed clearance [m], shape (O, L); ``inf`` for excluded pairs.
+        link_points: Critical point on each link [m], shape (O, L, 3).
+        obstacle_points: Matching point on the obstacle [m], shape (O, L, 3).
+        normals: Unit direction increasing the clearance, shape (O, L, 3).
+        near: Pairs within the influence distance that went to the narrow phase, (O, L).
+    """
+
+    clearance: FloatArray
+    link_points: FloatArray
+    obstacle_points: FloatArray
+    normals: FloatArray
+    near: np.ndarray
+
+
+def _unit(v: FloatArray, fallback: FloatArray) -> FloatArray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-12 else fallback
+
+
+def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
+    import coal
+
+    axis = b - a
+    length = float(np.linalg.norm(axis))
+    z = axis / length if length > 1e-12 else np.array([0.0, 0.0, 1.0])
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return coal.Transform3s(np.column_stack([x, y, z]), 0.5 * (a + b)), length
+
+
+class DistanceEngine:
+    """Computes :class:`PairDistances` for a fixed set of obstacles and links."""
+
+    def __init__(self, obstacles: tuple[Obstacle, ...], link_radius: FloatArray) -> None:
+        import coal
+
+        self.obstacles = obstacles
+        self.link_radius = np.asarray(link_radius, dtype=float)
+        n_links = self.link_radius.shape[0]
+        self.excluded = np.zeros((len(obstacles), n_links), dtype=bool)
+        for k, obs in enumerate(obstacles):
+            bad = [i for i in obs.excluded_links if not 0 <= i < n_links]
+            if bad:
+                raise ObstacleError(f"obstacle {obs.name!r}: excluded link {bad[0] + 1} does "
+                                    f"not exist (links are 1..{n_links})")
+            self.excluded[k, sorted(obs.excluded_links)] = True
+        self._coal = coal
+        self._request = coal.DistanceRequest()
+        self._result = coal.DistanceResult()
+        self._shapes = [obs.coal_shape() if not obs.is_attractive else None for obs in obstacles]
+        self._placements = []
+        for obs in obstacles:
+            if obs.kind in ("repulsive_capsule", "repulsive_box"):
+                self._placements.append(coal.Transform3s(obs.rotation, obs.center))
+            elif obs.kind == "repulsive_sphere":
+                self._placements.append(coal.Transform3s(np.eye(3), obs.center))
+            else:
+                self._placements.append(coal.Transform3s())
+
+    # ------------------------------------------------------------------ broad phase
+    def _broad(self, obs: Obstacle, starts: FloatArray, ends: FloatArray) -> FloatArray:
+        """Clearance (exact for spheres/half-spaces, a lower bound otherwise), (L,)."""
+        r = self.link_radius
+        if obs.kind == "half_space":
+            h0 = (starts - obs.center) @ obs.normal
+            h1 = (ends - obs.center) @ obs.normal
+            return np.minimum(h0, h1) - r
+        closest, _ = closest_points_on_segments(obs.center, starts, ends)
+        dist = np.linalg.norm(closest - obs.center, axis=1)
+        if obs.kind == "attractive_sphere":
+            far = np.maximum(np.linalg.norm(starts - obs.center, axis=1),
+                             np.linalg.norm(ends - obs.center, axis=1))
+            if obs.entrance_zones:
+                # Shell: a link wholly outside is bounded by its nearest point.
+                return np.where(dist >= obs.radius, dist - obs.radius - r,
+                                obs.radius - far - r)
+            return obs.radius - far - r
+        return dist - obs.bounding_radius() - r
+
+    # ----------------------------------------------------------------- narrow phase
+    def _coal_pair(self, k: int, a: FloatArray, b: FloatArray,
+                   radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        coal = self._coal
+        tf, length = _capsule_transform(a, b)
+        capsule = coal.Capsule(max(radius, 0.0), length)
+        self._result.clear()
+        d = coal.distance(capsule, tf, self._shapes[k], self._placements[k],
+                          self._request, self._result)
+        p_link = np.array(self._result.getNearestPoint1())
+        p_obs = np.array(self._result.getNearestPoint2())
+        normal = -np.array(self._result.normal)  # coal: from link to obstacle
+        normal = _unit(normal, _unit(p_link - p_obs, np.array([0.0, 0.0, 1.0])))
+        return float(d), p_link, p_obs, normal
+
+    def _attractive_part(self, obs: Obstacle, a: FloatArray, b: FloatArray,
+                         radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        c, big_r = obs.center, obs.radius
+        ra, rb = float(np.linalg.norm(a - c)), float(np.linalg.norm(b - c))
+        far = a if ra >= rb else b
+        rho_far = max(ra, rb)
+        near_pt, _ = closest_points_on_segments(c, a[None], b[None])
+        near_pt = near_pt[0]
+        rho_near = float(np.linalg.norm(near_pt - c))
+        fallback = np.array([0.0, 0.0, 1.0])
+        inside_clear = big_r - rho_far - radius
+        if not obs.entrance_zones or rho_far <= big_r:
+            out = _unit(far - c, fallback)
+            return inside_clear, far - radius * out, c + big_r * out, -out
+        if rho_near >= big_r:  # shell, wholly outside: must stay outside
+            out = _unit(near_pt - c, fallback)
+            return rho_near - big_r - radius, near_pt - radius * out, c + big_r * out, out
+        # shell, crossing the wall outside every entrance zone: penetration
+        depth_in, depth_out = rho_far - big_r, big_r - rho_near
+        if depth_in <= depth_out:
+            out = _unit(far - c, fallback)
+            return -depth_in - radius, far, c + big_r * out, -out
+        out = _unit(near_pt - c, fallback)
+        return -depth_out - radius, near_pt, c + big_r * out, out
+
+    def compute(self, starts: FloatArray, ends: FloatArray) -> PairDistances:
+        """All pairs at the current link segments, shapes (L, 3) -> :class:`PairDistances`."""
+        n_obs, n_links = len(self.obstacles), starts.shape[0]
+        clearance = np.full((n_obs, n_links), np.inf)
+        link_pts = np.zeros((n_obs, n_links, 3))
+        obs_pts = np.zeros((n_obs, n_links, 3))
+        normals = np.zeros((n_obs, n_links, 3))
+        near = np.zeros((n_obs, n_links), dtype=bool)
+        for k, obs in enumerate(self.obstacles):
+            broad = self._broad(obs, starts, ends)
+            broad[self.excluded[k]] = np.inf
+            clearance[k] = broad
+            candidates = np.flatnonzero(broad < obs.influence_distance)
+            if obs.entrance_zones:
+                # zones can only raise the clearance, so near-ness from the bound is safe
+                candidates = np.flatnonzero(~self.excluded[k])
+            for link in candidates:
+                result = self._pair(k, obs, starts[link], ends[link], self.link_radius[link])
+                if result is None:
+                    clearance[k, link] = np.inf
+                    continue
+                d, p_link, p_obs, n = result
+                clearance[k, link] = d
+                link_pts[k, link], obs_pts[k, link], normals[k, link] = p_link, p_obs, n
+                near[k, link] = d < obs.influence_distance
+        return PairDistances(clearance, link_pts, obs_pts, normals, near)
+
+    def _pair(self, k: int, obs: Obstacle, a: FloatArray, b: FloatArray,
+              radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:
+        parts = ([(0.0, 1.0)] if not obs.entrance_zones
+                 else _clip_outside_zones(a, b, obs.entrance_zones))
+        best: tuple[float, FloatArray, FloatArray, FloatArray] | None = None
+        for t0, t1 in parts:
+            pa, pb = a + t0 * (b - a), a + t1 * (b - a)
+            if obs.is_attractive:
+                res = self._attractive_part(obs, pa, pb, radius)
+            else:
+                res = self._coal_pair(k, pa, pb, radius)
+            if best is None or res[0] < best[0]:
+                best = res
+        return best
+
+
+@dataclass(frozen=True)
+class ObstacleState:
+    """Per-obstacle critical pair at one tick (the minimum over the links).
+
+    Attributes:
+        clearance: Minimum clearance over links [m], shape (O,).
+        critical_link: Index of the link at that minimum, shape (O,) (-1 if none).
+        link_point, obstacle_point, normal: Critical pair and direction, shape (O, 3).
+        pairs: All pair distances.
+    """
+
+    clearance: FloatArray
+    critical_link: np.ndarray
+    link_point: FloatArray
+    obstacle_point: FloatArray
+    normal: FloatArray
+    pairs: PairDistances
+
+    @staticmethod
+    def from_pairs(pairs: PairDistances) -> ObstacleState:
+        n_obs = pairs.clearance.shape[0]
+        if pairs.clearance.shape[1] == 0 or n_obs == 0:
+            z = np.zeros((n_obs, 3))
+            return ObstacleState(np.full(n_obs, np.inf), np.full(n_obs, -1), z, z, z, pairs)
+        link = np.argmin(pairs.clearance, axis=1)
+        rows = np.arange(n_obs)
+        clearance = pairs.clearance[rows, link]
+        link = np.where(np.isfinite(clearance), link, -1)
+        return ObstacleState(clearance, link, pairs.link_points[rows, link],
+                             pairs.obstacle_points[rows, link], pairs.normals[rows, link], pairs)

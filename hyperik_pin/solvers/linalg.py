@@ -1,0 +1,55 @@
+r"""Damped pseudo-inverse with damping that grows as the smallest singular value falls.
+
+.. math::
+    J^{\#} = V\,\mathrm{diag}\!\left(\frac{\sigma_i}{\sigma_i^2 + \lambda^2}\right) U^T,
+    \qquad \lambda^2 = \begin{cases} 0 & \sigma_{min} \ge \varepsilon \\
+    \lambda_{max}^2\left(1 - (\sigma_{min}/\varepsilon)^2\right) & \sigma_{min} < \varepsilon
+    \end{cases}
+
+(Nakamura & Hanafusa 1986; Maciejewski & Klein 1988.) Exact pseudo-inverse away from
+singularities, bounded gain near them, continuous in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..stack import FloatArray
+
+
+@dataclass(frozen=True)
+class DampedInverse:
+    """Result of :func:`damped_pinv`.
+
+    Attributes:
+        matrix: The damped pseudo-inverse, shape (n, m).
+        rank: Number of singular values above ``rank_tolerance * sigma_max``.
+        sigma_min: Smallest of the min(m, n) singular values (0 for an empty matrix).
+        damping: λ used.
+    """
+
+    matrix: FloatArray
+    rank: int
+    sigma_min: float
+    damping: float
+
+
+def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
+                rank_tolerance: float = 1e-9) -> DampedInverse:
+    """Damped pseudo-inverse of ``a`` (m, n); see the module docstring."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0)
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    sigma_min = float(s[-1])
+    if sigma_min < epsilon:
+        lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2)
+    else:
+        lam2 = 0.0
+    denom = s * s + lam2
+    tiny = rank_tolerance * max(float(s[0]), 1e-300)
+    inv_s = np.where((s > tiny) & (denom > 0), s / np.where(denom > 0, denom, 1.0), 0.0)
+    rank = int(np.count_nonzero(s > tiny))
+    return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)))

@@ -1,0 +1,128 @@
+"""The task stack as matrices: what every solver consumes.
+
+A :class:`StackProblem` is the whole velocity-level problem of one control tick,
+with nothing of Pinocchio or coal left in it:
+
+* hard joint-velocity bounds ``lower <= qdot <= upper`` [rad/s]: the joint-limit level,
+  always the highest priority (SPEC §3, level 1);
+* an ordered tuple of :class:`Level`, highest priority first (obstacles, then the tip
+  pose in the thesis's stack).
+
+Each level carries two descriptions of the same task, and each solver reads the one
+it is built for:
+
+* equality rows ``A qdot = b`` with a per-row activation in [0, 1] (the recursive
+  solvers of the thesis, eqs. 3.19-3.21, scale rows by their activation);
+* inequality rows ``l <= C qdot <= u`` (the hierarchical QP of ``hqp``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def _empty_rows(n: int) -> FloatArray:
+    return np.zeros((0, n))
+
+
+@dataclass(frozen=True)
+class EqualityRows:
+    """Rows ``matrix @ qdot = target``, each weighted by an activation.
+
+    Attributes:
+        matrix: Task Jacobian, shape (m, n).
+        target: Desired task velocity, shape (m,).
+        activation: Per-row activation in [0, 1], shape (m,); 1 = fully enforced.
+    """
+
+    matrix: FloatArray
+    target: FloatArray
+    activation: FloatArray
+
+    @staticmethod
+    def empty(n: int) -> EqualityRows:
+        return EqualityRows(_empty_rows(n), np.zeros(0), np.zeros(0))
+
+    @property
+    def rows(self) -> int:
+        return int(self.matrix.shape[0])
+
+
+@dataclass(frozen=True)
+class InequalityRows:
+    """Rows ``lower <= matrix @ qdot <= upper`` (use ``-inf``/``inf`` for one side).
+
+    Attributes:
+        matrix: Constraint Jacobian, shape (p, n).
+        lower: Lower bounds, shape (p,).
+        upper: Upper bounds, shape (p,).
+    """
+
+    matrix: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+
+    @staticmethod
+    def empty(n: int) -> InequalityRows:
+        return InequalityRows(_empty_rows(n), np.zeros(0), np.zeros(0))
+
+    @property
+    def rows(self) -> int:
+        return int(self.matrix.shape[0])
+
+
+@dataclass(frozen=True)
+class Level:
+    """One priority level of the stack.
+
+    Attributes:
+        name: Human-readable name used in reports (``"obstacles"``, ``"pose"``).
+        equalities: Equality form of the level's task.
+        inequalities: Inequality form of the level's task.
+    """
+
+    name: str
+    equalities: EqualityRows
+    inequalities: InequalityRows
+
+    @staticmethod
+    def from_equalities(name: str, matrix: FloatArray, target: FloatArray,
+                        activation: FloatArray | None = None) -> Level:
+        n = matrix.shape[1]
+        act = np.ones(matrix.shape[0]) if activation is None else activation
+        return Level(name, EqualityRows(matrix, target, act), InequalityRows.empty(n))
+
+    @staticmethod
+    def from_inequalities(name: str, matrix: FloatArray, lower: FloatArray,
+                          upper: FloatArray) -> Level:
+        n = matrix.shape[1]
+        return Level(name, EqualityRows.empty(n), InequalityRows(matrix, lower, upper))
+
+
+@dataclass(frozen=True)
+class StackProblem:
+    """The velocity-level problem of one tick.
+
+    Attributes:
+        lower: Hard lower bound on qdot [rad/s], shape (n,); ``-inf`` where unbounded.
+        upper: Hard upper bound on qdot [rad/s], shape (n,); ``inf`` where unbounded.
+        levels: Priority levels below the bounds, highest first.
+        bound_names: Name of each joint, for reports (optional).
+        rest_velocity: Preferred joint velocity for null-space terms of the chapter-2
+            baselines (eq. 2.4), shape (n,); ``None`` = zero.
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    levels: tuple[Level, ...]
+    bound_names: tuple[str, ...] = field(default=())
+    rest_velocity: FloatArray | None = None
+
+    @property
+    def nv(self) -> int:
+        return int(self.lower.shape[0])

@@ -1,0 +1,97 @@
+r"""Joint limits, the highest-priority level (thesis §3.1.1, eqs. 3.1-3.4).
+
+The thesis's task is :math:`J_1 = H = \mathrm{diag}(h_i)`,
+:math:`e_1 = -\lambda_{JL}(q - q_{mid})`. Read literally (a joint with :math:`h_i > 0`
+removed from every lower level) it freezes joints at the edge of the activation band.
+Here the activation acts on the velocity *toward* the nearer limit only:
+
+.. math::
+    \dot q_i \le (1 - h^+_i)\,\dot q_{max}, \qquad \dot q_i \le (q^+_i - q_i)/\Delta t
+
+(and symmetrically at the lower limit), where :math:`h^+_i` is the smooth activation of
+the distance to the upper limit over the band :math:`\beta`: the speed toward a limit
+shrinks smoothly to zero at the limit, and motion away from a limit is never restricted.
+Solvers enforce these bounds as the first level: the recursive solvers saturate the
+joints that would exceed them (the saturated rows are the thesis's :math:`H` rows), the
+QP as hard bounds.
+
+The thesis's push to the centre :math:`e_1 = -\lambda_{JL}(q - q_{mid})` is *not* forced
+at the limit: forcing it drives the body into obstacles (on the prototype, joint 1 pushed
+down at its limit swings link 2 into the obstacle). It remains the rest velocity of the
+chapter-2 baselines, and the position cap pulls back a joint measured past its limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ..stack import FloatArray
+from .activation import binary_activation, cosine_activation
+
+
+@dataclass(frozen=True)
+class JointVelocityBounds:
+    """Velocity bounds of one tick.
+
+    Attributes:
+        lower, upper: Bounds on qdot [rad/s], shape (n,).
+        activation: Activation of the nearer limit h_i in [0, 1], shape (n,).
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    activation: FloatArray
+
+
+@dataclass(frozen=True)
+class JointLimitTask:
+    """Joint-limit task.
+
+    Attributes:
+        lower, upper: Position limits [rad], shape (n,), ``±inf`` where unlimited.
+        band: Activation band β [rad] measured from each limit.
+        gain: λ_JL [1/s] of the push toward the centre of the range.
+        max_velocity: |qdot| bound of every joint [rad/s].
+        activation: ``"smooth"`` (cosine, default) or ``"binary"`` (thesis 3.4).
+        locked: Joints whose velocity is forced to zero (faults), shape (n,).
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    band: float = 0.1
+    gain: float = 0.3
+    max_velocity: float = 2.0
+    activation: Literal["smooth", "binary"] = "smooth"
+    locked: FloatArray | None = None
+
+    def bounds(self, q: FloatArray, dt: float) -> JointVelocityBounds:
+        """Velocity bounds at ``q`` [rad] for a step of ``dt`` [s]."""
+        limited = np.isfinite(self.lower)
+        lo_pos = np.where(limited, self.lower, 0.0)
+        hi_pos = np.where(limited, self.upper, 0.0)
+        mid = 0.5 * (lo_pos + hi_pos)
+        band = np.minimum(self.band, 0.5 * (hi_pos - lo_pos))
+        act = cosine_activation if self.activation == "smooth" else binary_activation
+        band_safe = np.where(limited, band, 1.0)
+        h_up = np.where(limited, act(hi_pos - q, 0.0, band_safe), 0.0)
+        h_lo = np.where(limited, act(q - lo_pos, 0.0, band_safe), 0.0)
+        push = -self.gain * (q - mid)
+        vmax = self.max_velocity
+        upper = (1.0 - h_up) * vmax
+        lower = -(1.0 - h_lo) * vmax
+        # Never step past a limit (Euler step q + qdot dt, eq. 2.3).
+        upper = np.where(limited, np.minimum(upper, (hi_pos - q) / dt), upper)
+        lower = np.where(limited, np.maximum(lower, (lo_pos - q) / dt), lower)
+        # Narrow ranges or a start on the limit: keep lower <= upper, inside the range.
+        crossed = lower > upper
+        if np.any(crossed):
+            meet = np.clip(push, (lo_pos - q) / dt, (hi_pos - q) / dt)
+            lower = np.where(crossed, meet, lower)
+            upper = np.where(crossed, meet, upper)
+        if self.locked is not None:
+            lower = np.where(self.locked, 0.0, lower)
+            upper = np.where(self.locked, 0.0, upper)
+        return JointVelocityBounds(lower, upper, np.maximum(h_up, h_lo))

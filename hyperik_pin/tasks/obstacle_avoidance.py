@@ -1,0 +1,106 @@
+r"""Obstacle avoidance in the reduced operational space (thesis §3.1.2, eqs. 3.7-3.13).
+
+For each obstacle, the critical point :math:`p_0` on the nearest link, its Jacobian
+:math:`J_0` (3 x n, eq. 3.7) and the reduced Jacobian :math:`J_{d0} = n_0^T J_0`
+(1 x n, eq. 3.8): :math:`\dot d_0 = J_{d0}\dot q`.
+
+Equality form (recursive solvers): one row per obstacle within :math:`d_i`, target escape
+velocity :math:`\dot x_0 = k_{obs}(d_i - d_0)` [m/s], activation :math:`\alpha` (3.12). The
+thesis's single weighted row :math:`\sum_i w_i \alpha_i J_{d0,i}` (3.9, 3.19) is
+``combine="sum"``; the default stacks one row per obstacle, which keeps two obstacles
+that push in opposite directions apart.
+
+Inequality form (``hqp``): a velocity damper (Faverjon-Tournassoud)
+:math:`\dot d_0 \ge -\xi\,(d_0 - d_s)/(d_i - d_s)`, :math:`d_s \le d_m`, active within
+:math:`d_i`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ..kinematics import Kinematics
+from ..obstacles import ObstacleState
+from ..stack import EqualityRows, FloatArray, InequalityRows
+from .activation import binary_activation, cosine_activation
+
+
+@dataclass(frozen=True)
+class ObstacleAvoidanceTask:
+    """Obstacle-avoidance task.
+
+    Attributes:
+        critical_distance, influence_distance: d_m, d_i per obstacle [m], shape (O,).
+        gain: k_obs [1/s] of the escape velocity (equality form).
+        damper_gain: ξ [m/s] of the velocity damper (inequality form).
+        safety_distance: d_s [m] per obstacle, shape (O,), <= d_m.
+        combine: ``"stack"`` (one row per obstacle, default) or ``"sum"`` (thesis 3.19).
+        rows: ``"per_obstacle"`` (the critical link only, thesis) or ``"per_link"`` (every
+            link within d_i of the obstacle gets its own row).
+        activation: ``"smooth"`` (3.12) or ``"binary"``.
+    """
+
+    critical_distance: FloatArray
+    influence_distance: FloatArray
+    safety_distance: FloatArray
+    gain: float = 3.0
+    damper_gain: float = 0.5
+    combine: Literal["stack", "sum"] = "stack"
+    rows: Literal["per_obstacle", "per_link"] = "per_obstacle"
+    activation: Literal["smooth", "binary"] = "smooth"
+
+    def _active_pairs(self, state: ObstacleState) -> tuple[np.ndarray, np.ndarray, FloatArray,
+                                                            FloatArray, FloatArray]:
+        """(obstacle idx, link idx, clearance, link point, normal) of the active pairs."""
+        if self.rows == "per_obstacle":
+            obs = np.flatnonzero(state.clearance < self.influence_distance)
+            return (obs, state.critical_link[obs], state.clearance[obs],
+                    state.link_point[obs], state.normal[obs])
+        pairs = state.pairs
+        obs, link = np.nonzero(pairs.clearance < self.influence_distance[:, None])
+        return (obs, link, pairs.clearance[obs, link], pairs.link_points[obs, link],
+                pairs.normals[obs, link])
+
+    def reduced_jacobians(self, kin: Kinematics, links: np.ndarray, points: FloatArray,
+                          normals: FloatArray) -> FloatArray:
+        """:math:`J_{d0} = n_0^T J_0` for each pair, eq. (3.8), shape (m, n)."""
+        jac = kin.point_jacobians(points, links)  # (m, 3, n)
+        return np.einsum("mi,min->mn", normals, jac)
+
+    def activations(self, state: ObstacleState) -> FloatArray:
+        """α of each obstacle (3.12) at its critical clearance, shape (O,)."""
+        fn = cosine_activation if self.activation == "smooth" else binary_activation
+        return fn(state.clearance, self.critical_distance, self.influence_distance)
+
+    def equality_rows(self, kin: Kinematics, state: ObstacleState) -> EqualityRows:
+        """Escape-velocity rows with their activations (thesis 3.13 / 3.19)."""
+        n = kin.robot.nv
+        obs, links, dist, points, normals = self._active_pairs(state)
+        if obs.size == 0:
+            return EqualityRows.empty(n)
+        fn = cosine_activation if self.activation == "smooth" else binary_activation
+        dm, di = self.critical_distance[obs], self.influence_distance[obs]
+        alpha = fn(dist, dm, di)
+        jd = self.reduced_jacobians(kin, links, points, normals)
+        escape = self.gain * (di - dist)
+        if self.combine == "sum":
+            excess = di - dist
+            w = excess / np.sum(excess)  # eq. (3.9)
+            row = (w * alpha) @ jd
+            target = np.array([(w * alpha) @ escape])
+            return EqualityRows(row[None], target, np.ones(1))
+        return EqualityRows(jd, escape, alpha)
+
+    def inequality_rows(self, kin: Kinematics, state: ObstacleState) -> InequalityRows:
+        """Velocity-damper rows :math:`\\dot d \\ge -\\xi (d - d_s)/(d_i - d_s)`."""
+        n = kin.robot.nv
+        obs, links, dist, points, normals = self._active_pairs(state)
+        if obs.size == 0:
+            return InequalityRows.empty(n)
+        ds, di = self.safety_distance[obs], self.influence_distance[obs]
+        jd = self.reduced_jacobians(kin, links, points, normals)
+        lower = -self.damper_gain * (dist - ds) / (di - ds)
+        return InequalityRows(jd, lower, np.full(obs.size, np.inf))
