@@ -22,7 +22,7 @@ task:
 trajectory:
   via_points: [start, [1.25, 1.2], [0.3, 2.0], [2.1, 1.1], [1.5, 0.1], [1.0, 0.1]]
   duration: 60.0
-  hold: 10.0
+  hold: 20.0
 controller:
   method: exact
   dt: 0.01

@@ -51,7 +51,7 @@ trajectory:
     - [-0.589, 4.159]              #  75
     - [-0.9, 4.2]                  #  90 deg (top)
   duration: 30.0
-  hold: 5.0
+  hold: 8.0
 controller:
   method: exact
   dt: 0.01

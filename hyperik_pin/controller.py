@@ -35,7 +35,14 @@ class ControllerSettings:
         max_joint_velocity: |qdot| bound [rad/s].
         obstacle_gain: Escape-velocity gain [1/s] (recursive solvers).
         obstacle_damper_gain: ξ [m/s] (hqp). obstacle_safety_fraction: d_s = fraction * d_m.
-        obstacle_combine: ``stack`` | ``sum``. obstacle_rows: ``per_obstacle`` | ``per_link``.
+        obstacle_combine: ``stack`` | ``sum``. obstacle_rows: ``per_obstacle`` (the thesis:
+            the critical link only) | ``per_link`` (every link within d_i), for the
+            recursive solvers; hqp_obstacle_rows: the same for ``hqp`` (default
+            ``per_link``: an inequality row only binds when it must, so more rows cost no
+            tracking, and the guarantee covers every link, not only the nearest).
+        posture_gain: Gain [1/s] of an optional fourth level below the tip,
+            ``qdot = -k (q - q_mid)`` on the limited joints (0 = off): the thesis's push to
+            the centre, kept where it cannot disturb the three priorities.
         damping_epsilon, damping_max: Damped pseudo-inverse settings.
         qp_backend: Backend of ``hqp``.
     """
@@ -48,9 +55,11 @@ class ControllerSettings:
     max_joint_velocity: float = 2.0
     obstacle_gain: float = 3.0
     obstacle_damper_gain: float = 0.5
-    obstacle_safety_fraction: float = 0.5
+    obstacle_safety_fraction: float = 1.0
     obstacle_combine: Literal["stack", "sum"] = "stack"
     obstacle_rows: Literal["per_obstacle", "per_link"] = "per_obstacle"
+    hqp_obstacle_rows: Literal["per_obstacle", "per_link"] = "per_link"
+    posture_gain: float = 0.0
     damping_epsilon: float = 0.02
     damping_max: float = 0.02
     qp_backend: str = "proxsuite"
@@ -125,7 +134,8 @@ class Controller:
         di = np.array([o.influence_distance for o in obstacles])
         self.obstacle_task = ObstacleAvoidanceTask(
             dm, di, s.obstacle_safety_fraction * dm, s.obstacle_gain, s.obstacle_damper_gain,
-            s.obstacle_combine, s.obstacle_rows, "smooth")
+            s.obstacle_combine,
+            s.hqp_obstacle_rows if method in INEQUALITY_METHODS else s.obstacle_rows, "smooth")
         self.pose_task = pose_task or PoseTask(gain=s.pose_gain)
         self.uses_inequalities = method in INEQUALITY_METHODS
         self.last_state: ObstacleState | None = None
@@ -188,7 +198,13 @@ class Controller:
         mid = np.where(self.robot.limited, 0.5 * (np.nan_to_num(self.robot.lower)
                                                   + np.nan_to_num(self.robot.upper)), kin.q)
         rest = -self.settings.joint_limit_gain * (kin.q - mid)
-        problem = StackProblem(bounds.lower, bounds.upper, (obstacle_level, pose_level),
+        levels = [obstacle_level, pose_level]
+        if self.settings.posture_gain > 0:
+            limited = np.flatnonzero(self.robot.limited)
+            rows = np.eye(self.robot.nv)[limited]
+            target = -self.settings.posture_gain * (kin.q - mid)[limited]
+            levels.append(Level.from_equalities("posture", rows, target))
+        problem = StackProblem(bounds.lower, bounds.upper, tuple(levels),
                                self.robot.joint_names, rest)
         return problem, state, target_pos, bounds.activation
 

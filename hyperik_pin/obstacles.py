@@ -143,8 +143,8 @@ class Obstacle:
         if self.kind == "repulsive_box":
             return coal.Box(*(2.0 * self.half_extents))
         if self.kind == "half_space":
-            # coal's solid side is n.x <= d; ours is the side against the normal.
-            return coal.Halfspace(-self.normal, -float(self.normal @ self.center))
+            # coal's solid side is {x : n.x <= d}; ours is {x : normal.(x - center) <= 0}.
+            return coal.Halfspace(self.normal, float(self.normal @ self.center))
         raise ObstacleError(f"obstacle {self.name!r}: kind {self.kind} has no coal shape")
 
 

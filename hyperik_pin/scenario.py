@@ -89,8 +89,9 @@ class Scenario:
     def controller(self, method: str | None = None, **overrides: Any) -> Controller:
         """A fresh controller on this scenario (``overrides``: ControllerSettings fields)."""
         settings = dataclasses.replace(self.settings, **overrides) if overrides else self.settings
+        pose_task = dataclasses.replace(self.pose_task, gain=settings.pose_gain)
         ctl = Controller(self.robot, self.obstacles, self.target, method or self.method,
-                         settings, self.pose_task)
+                         settings, pose_task)
         ctl.check_start(self.q0, allow_penetration=self.allow_start_penetration)
         return ctl
 
@@ -198,7 +199,8 @@ def _read_settings(c: Reader) -> tuple[ControllerSettings, str]:
         if isinstance(default, str):
             choices = {"joint_limit_activation": ("smooth", "binary"),
                        "obstacle_combine": ("stack", "sum"),
-                       "obstacle_rows": ("per_obstacle", "per_link")}.get(f.name)
+                       "obstacle_rows": ("per_obstacle", "per_link"),
+                       "hqp_obstacle_rows": ("per_obstacle", "per_link")}.get(f.name)
             values[f.name] = c.str(f.name, default, choices)
         else:
             lo = 0.0 if f.name != "dt" else None
