@@ -8,6 +8,7 @@ dotted key and what would be valid. Numbers may be written as short expressions 
 from __future__ import annotations
 
 import ast
+import difflib
 import math
 import operator
 from collections.abc import Iterable, Mapping
@@ -80,6 +81,9 @@ class Reader:
     def require(self, name: str) -> Any:
         self.used.add(name)
         if name not in self.data:
+            near = difflib.get_close_matches(name, [str(k) for k in self.data], n=1)
+            if near and near[0] != name:
+                raise UnknownKeyError(self.path, self._k(near[0]), [name])
             raise self.fail(name, "required key is missing")
         return self.data[name]
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -9,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from .exceptions import StartStateError, TargetError
+from .exceptions import ConfigError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState
@@ -21,6 +23,8 @@ from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
 TargetFunction = Callable[[float], tuple[FloatArray, FloatArray]]
 
 INEQUALITY_METHODS = frozenset({"hqp"})
+#: Methods that honour inequality rows beside their equality rows.
+GUARDED_METHODS = frozenset({"exact", "successive"})
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,9 @@ class ControllerSettings:
             recursive solvers; hqp_obstacle_rows: the same for ``hqp`` (default
             ``per_link``: an inequality row only binds when it must, so more rows cost no
             tracking, and the guarantee covers every link, not only the nearest).
+        obstacle_guard: Recursive solvers also get the velocity-damper rows of ``hqp`` as
+            inequalities, saturated when violated (the clearance guarantee); ``False`` is the
+            thesis's method alone.
         posture_gain: Gain [1/s] of an optional fourth level below the tip,
             ``qdot = -k (q - q_mid)`` on the limited joints (0 = off): the thesis's push to
             the centre, kept where it cannot disturb the three priorities.
@@ -60,9 +67,37 @@ class ControllerSettings:
     obstacle_rows: Literal["per_obstacle", "per_link"] = "per_obstacle"
     hqp_obstacle_rows: Literal["per_obstacle", "per_link"] = "per_link"
     posture_gain: float = 0.0
+    obstacle_guard: bool = True
     damping_epsilon: float = 0.02
     damping_max: float = 0.02
     qp_backend: str = "proxsuite"
+
+    def __post_init__(self) -> None:
+        for name in _POSITIVE:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError("<settings>", f"controller.{name}", f"must be > 0, got {value!r}")
+        for name in _NON_NEGATIVE:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ConfigError("<settings>", f"controller.{name}", f"must be >= 0, got {value!r}")
+        if not 0.0 <= self.obstacle_safety_fraction <= 1.0:
+            raise ConfigError("<settings>", "controller.obstacle_safety_fraction",
+                              f"must be in [0, 1] (d_s = fraction * d_m <= d_m), got "
+                              f"{self.obstacle_safety_fraction!r}")
+        for name, valid in SETTING_CHOICES.items():
+            if getattr(self, name) not in valid:
+                raise ConfigError("<settings>", f"controller.{name}",
+                                  f"{getattr(self, name)!r} is not valid; choose one of "
+                                  f"{', '.join(valid)}")
+
+
+_POSITIVE = ("dt", "max_joint_velocity", "joint_limit_band", "damping_epsilon")
+_NON_NEGATIVE = ("pose_gain", "joint_limit_gain", "obstacle_gain", "obstacle_damper_gain",
+                 "posture_gain", "damping_max")
+SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_combine": ("stack", "sum"),
+            "obstacle_rows": ("per_obstacle", "per_link"),
+            "hqp_obstacle_rows": ("per_obstacle", "per_link")}
 
 
 @dataclass(frozen=True)
@@ -136,6 +171,8 @@ class Controller:
             dm, di, s.obstacle_safety_fraction * dm, s.obstacle_gain, s.obstacle_damper_gain,
             s.obstacle_combine,
             s.hqp_obstacle_rows if method in INEQUALITY_METHODS else s.obstacle_rows, "smooth")
+        self.obstacle_guard_task = dataclasses.replace(self.obstacle_task,
+                                                       rows=s.hqp_obstacle_rows)
         self.pose_task = pose_task or PoseTask(gain=s.pose_gain)
         self.uses_inequalities = method in INEQUALITY_METHODS
         self.last_state: ObstacleState | None = None
@@ -172,7 +209,7 @@ class Controller:
             raise StartStateError(
                 f"the start penetrates obstacle {self.obstacles[k].name!r}: clearance "
                 f"{state.clearance[k]:.4g} m at link {int(state.critical_link[k]) + 1} "
-                "(move q0, or allow it explicitly with allow_start_penetration: true)")
+                "(move q0, or allow it explicitly with start.allow_penetration: true)")
         return state
 
     # -------------------------------------------------------------------- tick
@@ -191,8 +228,11 @@ class Controller:
             obstacle_level = Level("obstacles", EqualityRows.empty(self.robot.nv),
                                    self.obstacle_task.inequality_rows(kin, state))
         else:
+            guard = (self.obstacle_guard_task.inequality_rows(kin, state)
+                     if self.settings.obstacle_guard and self.method in GUARDED_METHODS
+                     else InequalityRows.empty(self.robot.nv))
             obstacle_level = Level("obstacles", self.obstacle_task.equality_rows(kin, state),
-                                   InequalityRows.empty(self.robot.nv))
+                                   guard)
         pose = self.pose_task.equality_rows(kin, target_pos, target_vel)
         pose_level = Level("pose", pose, InequalityRows.empty(self.robot.nv))
         mid = np.where(self.robot.limited, 0.5 * (np.nan_to_num(self.robot.lower)

@@ -195,6 +195,38 @@ def _clip_outside_zones(a: FloatArray, b: FloatArray,
     return intervals
 
 
+def shell_rim_points(obs: Obstacle, samples: int = 48) -> FloatArray:
+    """Points on the rims of a shell's holes, shape (zones * samples, 3).
+
+    The rim of a hole is the circle where the shell's sphere meets the entrance zone's
+    sphere. Sampling starts in the x-z plane, so that a planar robot's two rim points are
+    exact samples.
+    """
+    if not (obs.is_attractive and obs.entrance_zones):
+        return np.zeros((0, 3))
+    points = []
+    for zone in obs.entrance_zones:
+        axis = zone.center - obs.center
+        dist = float(np.linalg.norm(axis))
+        if dist < 1e-12:
+            continue
+        u = axis / dist
+        along = (obs.radius ** 2 - zone.radius ** 2 + dist ** 2) / (2.0 * dist)
+        ring2 = obs.radius ** 2 - along ** 2
+        if ring2 <= 0.0:
+            continue  # the zone does not cut the shell: no hole
+        v1 = np.cross(u, np.array([0.0, 1.0, 0.0]))
+        if np.linalg.norm(v1) < 1e-9:
+            v1 = np.cross(u, np.array([1.0, 0.0, 0.0]))
+        v1 /= np.linalg.norm(v1)
+        v2 = np.cross(u, v1)
+        angles = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+        ring = math.sqrt(ring2)
+        points.append(obs.center + along * u + ring * (np.cos(angles)[:, None] * v1
+                                                        + np.sin(angles)[:, None] * v2))
+    return np.vstack(points) if points else np.zeros((0, 3))
+
+
 @dataclass(frozen=True)
 class PairDistances:
     """Distances of every (obstacle, link) pair.
@@ -252,6 +284,7 @@ class DistanceEngine:
         self._request = coal.DistanceRequest()
         self._result = coal.DistanceResult()
         self._shapes = [obs.coal_shape() if not obs.is_attractive else None for obs in obstacles]
+        self._rims = [shell_rim_points(obs) for obs in obstacles]
         self._placements = []
         for obs in obstacles:
             if obs.kind in ("repulsive_capsule", "repulsive_box"):
@@ -296,30 +329,63 @@ class DistanceEngine:
         normal = _unit(normal, _unit(p_link - p_obs, np.array([0.0, 0.0, 1.0])))
         return float(d), p_link, p_obs, normal
 
-    def _attractive_part(self, obs: Obstacle, a: FloatArray, b: FloatArray,
-                         radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+    def _attractive_part(self, obs: Obstacle, a: FloatArray, b: FloatArray, radius: float,
+                         clipped: tuple[bool, bool]
+                         ) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:
+        """Keep-in sphere, or one part (outside every zone) of a link against a shell.
+
+        A part's end point that lies on a zone's boundary (``clipped``) is not a point of
+        the body's contact with the wall: there the body passes through the hole, and the
+        hole's rim (see :meth:`_rim_pair`) is the constraint. Returns ``None`` when only
+        such points would define the part's clearance.
+        """
         c, big_r = obs.center, obs.radius
         ra, rb = float(np.linalg.norm(a - c)), float(np.linalg.norm(b - c))
-        far = a if ra >= rb else b
-        rho_far = max(ra, rb)
-        near_pt, _ = closest_points_on_segments(c, a[None], b[None])
+        near_pt, t_near = closest_points_on_segments(c, a[None], b[None])
         near_pt = near_pt[0]
         rho_near = float(np.linalg.norm(near_pt - c))
         fallback = np.array([0.0, 0.0, 1.0])
-        inside_clear = big_r - rho_far - radius
-        if not obs.entrance_zones or rho_far <= big_r:
+        if not obs.entrance_zones:  # keep-in: the farthest point is an end point
+            far = a if ra >= rb else b
             out = _unit(far - c, fallback)
-            return inside_clear, far - radius * out, c + big_r * out, -out
-        if rho_near >= big_r:  # shell, wholly outside: must stay outside
+            return big_r - max(ra, rb) - radius, far - radius * out, c + big_r * out, -out
+        if max(ra, rb) <= big_r:  # shell, part inside: must stay inside
+            ends = [(r_, p_) for r_, p_, cl in ((ra, a, clipped[0]), (rb, b, clipped[1]))
+                    if not cl]
+            if not ends:
+                return None
+            rho, far = max(ends, key=lambda item: item[0])
+            out = _unit(far - c, fallback)
+            return big_r - rho - radius, far - radius * out, c + big_r * out, -out
+        if rho_near >= big_r:  # shell, part outside: must stay outside
+            t = float(t_near[0])
+            if (t <= 1e-12 and clipped[0]) or (t >= 1.0 - 1e-12 and clipped[1]):
+                return None
             out = _unit(near_pt - c, fallback)
             return rho_near - big_r - radius, near_pt - radius * out, c + big_r * out, out
         # shell, crossing the wall outside every entrance zone: penetration
-        depth_in, depth_out = rho_far - big_r, big_r - rho_near
+        far = a if ra >= rb else b
+        depth_in, depth_out = max(ra, rb) - big_r, big_r - rho_near
         if depth_in <= depth_out:
             out = _unit(far - c, fallback)
             return -depth_in - radius, far, c + big_r * out, -out
         out = _unit(near_pt - c, fallback)
         return -depth_out - radius, near_pt, c + big_r * out, out
+
+    def _rim_pair(self, k: int, a: FloatArray, b: FloatArray,
+                  radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:
+        """Distance of a link passing through a hole to the hole's rim (sampled circle)."""
+        rim = self._rims[k]
+        if rim.shape[0] == 0:
+            return None
+        v = b - a
+        vv = max(float(v @ v), _EPS)
+        t = np.clip((rim - a) @ v / vv, 0.0, 1.0)
+        closest = a[None] + t[:, None] * v[None]
+        dist = np.linalg.norm(closest - rim, axis=1)
+        i = int(np.argmin(dist))
+        normal = _unit(closest[i] - rim[i], np.array([0.0, 0.0, 1.0]))
+        return float(dist[i]) - radius, closest[i] - radius * normal, rim[i].copy(), normal
 
     def compute(self, starts: FloatArray, ends: FloatArray) -> PairDistances:
         """All pairs at the current link segments, shapes (L, 3) -> :class:`PairDistances`."""
@@ -356,11 +422,15 @@ class DistanceEngine:
         for t0, t1 in parts:
             pa, pb = a + t0 * (b - a), a + t1 * (b - a)
             if obs.is_attractive:
-                res = self._attractive_part(obs, pa, pb, radius)
+                res = self._attractive_part(obs, pa, pb, radius, (t0 > 0.0, t1 < 1.0))
             else:
                 res = self._coal_pair(k, pa, pb, radius)
-            if best is None or res[0] < best[0]:
+            if res is not None and (best is None or res[0] < best[0]):
                 best = res
+        if obs.is_attractive and obs.entrance_zones and parts != [(0.0, 1.0)]:
+            rim = self._rim_pair(k, a, b, radius)
+            if rim is not None and (best is None or rim[0] < best[0]):
+                best = rim
         return best
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .config import Reader, load_yaml
-from .controller import Controller, ControllerSettings
+from .controller import SETTING_CHOICES, Controller, ControllerSettings
 from .exceptions import ConfigError, HyperIKError, StartStateError, TargetError
 from .model import RobotModel
 from .obstacles import EntranceZone, Obstacle
@@ -75,7 +75,7 @@ class Scenario:
 
     def times(self) -> FloatArray:
         """Tick times [s] from 0 to the end of the trajectory's hold."""
-        steps = int(round(self.trajectory.end_time / self.dt)) + 1
+        steps = round(self.trajectory.end_time / self.dt) + 1
         return np.arange(steps) * self.dt
 
     def target(self, t: float) -> tuple[FloatArray, FloatArray]:
@@ -131,7 +131,8 @@ def _read_robot(r: Reader, base: Path) -> RobotModel:
     except ConfigError:
         raise
     except HyperIKError as exc:
-        raise r.fail(sources[0], str(exc)) from None
+        key = "tip_frame" if "no frame named" in str(exc) else sources[0]
+        raise r.fail(key, str(exc)) from None
     if r.has("limits"):
         lim = r.vector("limits", robot.nv, allow_none=True)
         if np.any(lim[~np.isnan(lim)] <= 0):
@@ -196,18 +197,17 @@ def _read_settings(c: Reader) -> tuple[ControllerSettings, str]:
         if not c.has(f.name):
             continue
         default = f.default
-        if isinstance(default, str):
-            choices = {"joint_limit_activation": ("smooth", "binary"),
-                       "obstacle_combine": ("stack", "sum"),
-                       "obstacle_rows": ("per_obstacle", "per_link"),
-                       "hqp_obstacle_rows": ("per_obstacle", "per_link")}.get(f.name)
-            values[f.name] = c.str(f.name, default, choices)
+        if isinstance(default, bool):
+            values[f.name] = c.bool(f.name, default)
+        elif isinstance(default, str):
+            values[f.name] = c.str(f.name, default, SETTING_CHOICES.get(f.name))
         else:
-            lo = 0.0 if f.name != "dt" else None
-            values[f.name] = c.float(f.name, float(default), minimum=lo,  # type: ignore[arg-type]
-                                     exclusive_minimum=0.0 if f.name == "dt" else None)
+            values[f.name] = c.float(f.name, float(default))  # type: ignore[arg-type]
     c.finish({f.name for f in dataclasses.fields(ControllerSettings)} | {"method"})
-    return ControllerSettings(**values), method
+    try:
+        return ControllerSettings(**values), method
+    except ConfigError as exc:
+        raise ConfigError(c.path, exc.key, exc.reason) from None
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -18,6 +18,21 @@ import numpy as np
 
 from ..stack import FloatArray
 
+#: Singular values below this are zero whatever the matrix's scale: task matrices are
+#: O(1) and projected ones are noise below it (a relative tolerance alone inverts noise).
+ABSOLUTE_RANK_TOLERANCE = 1e-10
+
+
+def truncated_pinv(a: FloatArray, rank_tolerance: float = 1e-7) -> FloatArray:
+    """Undamped pseudo-inverse with singular values below the tolerances set to zero."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros((n, m))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    tiny = max(rank_tolerance * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
+    inv_s = np.where(s > tiny, 1.0 / np.where(s > tiny, s, 1.0), 0.0)
+    return (vt.T * inv_s) @ u.T
+
 
 @dataclass(frozen=True)
 class DampedInverse:
@@ -28,20 +43,25 @@ class DampedInverse:
         rank: Number of singular values above ``rank_tolerance * sigma_max``.
         sigma_min: Smallest of the min(m, n) singular values (0 for an empty matrix).
         damping: λ used.
+        row_projector: Exact projector onto the row space, :math:`V_r V_r^T` (n, n), with
+            the rank-truncated (undamped) singular vectors. Null-space projectors are built
+            from it, never from the damped inverse, so that lower levels cannot disturb a
+            higher one even where the higher one is damped.
     """
 
     matrix: FloatArray
     rank: int
     sigma_min: float
     damping: float
+    row_projector: FloatArray
 
 
 def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
-                rank_tolerance: float = 1e-9) -> DampedInverse:
+                rank_tolerance: float = 1e-7) -> DampedInverse:
     """Damped pseudo-inverse of ``a`` (m, n); see the module docstring."""
     m, n = a.shape
     if m == 0 or n == 0:
-        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0)
+        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((n, n)))
     u, s, vt = np.linalg.svd(a, full_matrices=False)
     sigma_min = float(s[-1])
     if sigma_min < epsilon:
@@ -49,7 +69,9 @@ def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
     else:
         lam2 = 0.0
     denom = s * s + lam2
-    tiny = rank_tolerance * max(float(s[0]), 1e-300)
+    tiny = max(rank_tolerance * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
     inv_s = np.where((s > tiny) & (denom > 0), s / np.where(denom > 0, denom, 1.0), 0.0)
     rank = int(np.count_nonzero(s > tiny))
-    return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)))
+    vr = vt[:rank]
+    return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)),
+                         vr.T @ vr)

@@ -19,6 +19,11 @@ null space: the stack is solved, the joint that most exceeds its bound is fixed 
 (a row of the identity at level 0, the thesis's :math:`H` row) and the stack is solved
 again in the remaining joints, until no bound is exceeded (Flacco, De Luca & Khatib 2012).
 A joint is only ever held at the bound it would cross, so it stays free to move away.
+
+Inequality rows of a level (the obstacles' velocity dampers, when the controller's
+``obstacle_guard`` is on) are handled the same way: after a solve, the rows the result
+violates are added to their level as equalities at the violated bound, and the stack is
+solved again. A level whose inequalities stay violated is reported ``infeasible``.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import numpy as np
 
 from ..stack import FloatArray, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
-from .linalg import damped_pinv
+from .linalg import damped_pinv, truncated_pinv
 from .registry import register_solver
 
 
@@ -47,57 +52,107 @@ class RecursiveSolver(Solver):
     Args:
         epsilon: Singular value below which damping starts.
         max_damping: Damping at a singularity.
-        max_saturation_passes: Cap on re-solves per tick for the joint-limit saturation.
+        max_saturation_passes: Cap on re-solves per level for the joint-limit saturation.
+        max_inequality_passes: Cap on re-solves per tick for inequality rows.
+        inequality_tolerance: Violation of an inequality row that triggers its saturation.
     """
 
     variant: Literal["exact", "successive"] = "exact"
 
     def __init__(self, epsilon: float = 0.02, max_damping: float = 0.02,
-                 max_saturation_passes: int = 64) -> None:
+                 max_saturation_passes: int = 64, max_inequality_passes: int = 8,
+                 inequality_tolerance: float = 1e-9) -> None:
         self.epsilon = epsilon
         self.max_damping = max_damping
         self.max_saturation_passes = max_saturation_passes
+        self.max_inequality_passes = max_inequality_passes
+        self.inequality_tolerance = inequality_tolerance
 
     def _pinv(self, a: FloatArray):  # type: ignore[no-untyped-def]
         return damped_pinv(a, self.epsilon, self.max_damping)
 
     def solve(self, problem: StackProblem) -> Solution:
         start = time.perf_counter()
+        levels = problem.levels
+        active = [np.zeros(lv.inequalities.rows, dtype=bool) for lv in levels]
+        values = [np.zeros(lv.inequalities.rows) for lv in levels]
+        passes = 0
+        for _ in range(self.max_inequality_passes):
+            qdot, diags, used = self._solve_stack(problem, active, values)
+            passes += used
+            added = False
+            for k, level in enumerate(levels):
+                ineq = level.inequalities
+                if ineq.rows == 0:
+                    continue
+                rate = ineq.matrix @ qdot
+                below, above = ineq.lower - rate, rate - ineq.upper
+                violation = np.where(active[k], -np.inf, np.maximum(below, above))
+                new = violation > self.inequality_tolerance
+                if np.any(new):
+                    active[k] |= new
+                    values[k] = np.where(new, np.where(below > above, ineq.lower, ineq.upper),
+                                         values[k])
+                    added = True
+                    break  # the highest violated level first, then solve again
+            if not added:
+                break
+        qdot = np.clip(qdot, problem.lower, problem.upper)  # rounding only
+        elapsed = time.perf_counter() - start
+        return self._report(problem, qdot, diags, active, passes, elapsed)
+
+    def _solve_stack(self, problem: StackProblem, active: list[np.ndarray],
+                     values: list[FloatArray]
+                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int]:
         n = problem.nv
         lower, upper = problem.lower, problem.upper
         # Level 1, the bounds: start from the bounded point nearest to zero; joints whose
         # bounds exclude zero (measured past a limit) are fixed there.
         qdot = np.clip(np.zeros(n), lower, upper)
-        free = qdot == 0.0
-        proj = np.diag(free.astype(float))
-        passes = 1
+        proj = np.diag((qdot == 0.0).astype(float))
+        passes = 0
         diags: list[tuple[int, float, float]] = []
-        for level in problem.levels:
+        for k, level in enumerate(problem.levels):
             eq = level.equalities
-            if eq.rows == 0:
-                diags.append((0, 0.0, 0.0))
-                continue
             a = eq.activation[:, None] * eq.matrix
             b = eq.activation * eq.target
+            if np.any(active[k]):
+                a = np.vstack([a, level.inequalities.matrix[active[k]]])
+                b = np.concatenate([b, values[k][active[k]]])
+            if a.shape[0] == 0:
+                diags.append((0, 0.0, 0.0))
+                continue
             qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper)
             passes += used
             diags.append(diag)
-        qdot = np.clip(qdot, lower, upper)  # rounding only: every level kept the bounds
-        elapsed = time.perf_counter() - start
-        saturated = (qdot >= upper - 1e-12) | (qdot <= lower + 1e-12)
+        return qdot, diags, passes
+
+    def _report(self, problem: StackProblem, qdot: FloatArray,
+                diags: list[tuple[int, float, float]], active: list[np.ndarray], passes: int,
+                elapsed: float) -> Solution:
+        n = problem.nv
+        lower, upper = problem.lower, problem.upper
+        saturated = (qdot >= upper - 1e-9) | (qdot <= lower + 1e-9)
         finite = int(np.count_nonzero(np.isfinite(lower)) + np.count_nonzero(np.isfinite(upper)))
         reports = [LevelReport("joint_limits", finite, int(np.count_nonzero(saturated)),
                                n - int(np.count_nonzero(saturated)), 0.0, 0.0, 0.0, "ok",
                                passes, elapsed)]
-        for level, (rank, smin, damp) in zip(problem.levels, diags, strict=True):
-            eq = level.equalities
+        for k, (level, (rank, smin, damp)) in enumerate(zip(problem.levels, diags, strict=True)):
+            eq, ineq = level.equalities, level.inequalities
             a = eq.activation[:, None] * eq.matrix
             b = eq.activation * eq.target
             residual = float(np.linalg.norm(a @ qdot - b)) if eq.rows else 0.0
-            active = int(np.count_nonzero(eq.activation > 0))
-            reports.append(LevelReport(level.name, eq.rows, active, rank, smin, damp, residual,
-                                       level_status(residual, float(np.linalg.norm(b)), eq.rows),
-                                       passes, 0.0))
+            status = level_status(residual, float(np.linalg.norm(b)), eq.rows + ineq.rows)
+            if ineq.rows:
+                rate = ineq.matrix @ qdot
+                excess = np.maximum(0.0, np.maximum(ineq.lower - rate, rate - ineq.upper))
+                slack = float(np.linalg.norm(excess))
+                if slack > self.inequality_tolerance:
+                    status = "infeasible"
+                    residual = max(residual, slack)
+            rows_active = int(np.count_nonzero(eq.activation > 0)) + int(np.count_nonzero(active[k]))
+            reports.append(LevelReport(level.name, eq.rows + ineq.rows, rows_active, rank, smin,
+                                       damp, residual, status, passes, 0.0))
         return Solution(qdot, tuple(reports), saturated)
 
     def _step(self, a: FloatArray, b: FloatArray, qdot: FloatArray,
@@ -107,10 +162,11 @@ class RecursiveSolver(Solver):
         if self.variant == "exact":
             ap = a @ proj
             inv = self._pinv(ap)
-            return inv.matrix @ (b - a @ qdot), proj - inv.matrix @ ap, (
+            # N_k = N_{k-1} - (J_k N_{k-1})^+ (J_k N_{k-1}), with the exact projector.
+            return inv.matrix @ (b - a @ qdot), proj - inv.row_projector @ proj, (
                 inv.rank, inv.sigma_min, inv.damping)
         inv = self._pinv(a)
-        return proj @ (inv.matrix @ b), proj @ (np.eye(n) - inv.matrix @ a), (
+        return proj @ (inv.matrix @ b), proj @ (np.eye(n) - inv.row_projector), (
             inv.rank, inv.sigma_min, inv.damping)
 
     def _level(self, a: FloatArray, b: FloatArray, qdot: FloatArray, proj: FloatArray,
@@ -135,9 +191,11 @@ class RecursiveSolver(Solver):
                 sel = np.zeros((len(sat_rows), qdot.shape[0]))
                 sel[np.arange(len(sat_rows)), sat_rows] = 1.0
                 sp = sel @ p
-                inv = self._pinv(sp)
-                start = qdot + inv.matrix @ (np.array(sat_values) - sel @ qdot)
-                p = p - inv.matrix @ sp
+                # Undamped (truncated) inverse: a saturated joint must land on its bound
+                # exactly wherever the null space allows it.
+                sat_inv = truncated_pinv(sp)
+                start = qdot + sat_inv @ (np.array(sat_values) - sel @ qdot)
+                p = p - sat_inv @ sp
             delta, new_proj, diag = self._step(a, b, start, p)
             candidate = start + delta
             over = np.maximum(candidate - upper, lower - candidate)
@@ -148,13 +206,19 @@ class RecursiveSolver(Solver):
             sat_rows.append(worst)
             sat_values.append(float(upper[worst] if candidate[worst] > upper[worst]
                                     else lower[worst]))
-        # Task scaling: the largest s in [0, 1] with qdot + s (candidate - qdot) in bounds.
+        # Task scaling: the largest s in [0, 1] with qdot + s (candidate - qdot) in bounds,
+        # counting only joints the candidate really pushes past a bound (not rounding).
         step = candidate - qdot
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s_hi = np.where(step > 1e-15, (upper - qdot) / step, np.inf)
-            s_lo = np.where(step < -1e-15, (lower - qdot) / step, np.inf)
-        scale = float(np.clip(min(np.min(s_hi, initial=np.inf), np.min(s_lo, initial=np.inf)),
-                              0.0, 1.0))
+        tol = 1e-9
+        over_hi = (candidate > upper + tol) & (step > tol)
+        over_lo = (candidate < lower - tol) & (step < -tol)
+        scale = 1.0
+        if np.any(over_hi):
+            scale = min(scale, float(np.min(np.maximum(upper - qdot, 0.0)[over_hi]
+                                            / step[over_hi])))
+        if np.any(over_lo):
+            scale = min(scale, float(np.min(np.minimum(lower - qdot, 0.0)[over_lo]
+                                            / step[over_lo])))
         return qdot + scale * step, new_proj, diag, used
 
 

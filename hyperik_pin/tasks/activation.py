@@ -20,7 +20,8 @@ def cosine_activation(distance: FloatArray, full: FloatArray | float,
         zero: Distance of zero activation (:math:`d_i`), broadcastable, > ``full``.
     """
     d = np.asarray(distance, dtype=float)
-    s = np.clip((d - full) / (np.asarray(zero) - np.asarray(full)), 0.0, 1.0)
+    width = np.maximum(np.asarray(zero, dtype=float) - np.asarray(full, dtype=float), 1e-12)
+    s = np.clip((d - full) / width, 0.0, 1.0)
     return 0.5 * (1.0 + np.cos(np.pi * s))
 
 

@@ -32,6 +32,17 @@ from ..stack import FloatArray
 from .activation import binary_activation, cosine_activation
 
 
+def _position_cap(q: FloatArray, limit: FloatArray, dt: float, toward: float) -> FloatArray:
+    """(limit - q)/dt, nudged by ulps so that q + cap*dt lands on the limit's side of it."""
+    cap = (limit - q) / dt
+    for _ in range(4):
+        past = (q + cap * dt > limit) if toward < 0 else (q + cap * dt < limit)
+        if not np.any(past):
+            break
+        cap = np.where(past, np.nextafter(cap, toward), cap)
+    return cap
+
+
 @dataclass(frozen=True)
 class JointVelocityBounds:
     """Velocity bounds of one tick.
@@ -83,8 +94,8 @@ class JointLimitTask:
         upper = (1.0 - h_up) * vmax
         lower = -(1.0 - h_lo) * vmax
         # Never step past a limit (Euler step q + qdot dt, eq. 2.3).
-        upper = np.where(limited, np.minimum(upper, (hi_pos - q) / dt), upper)
-        lower = np.where(limited, np.maximum(lower, (lo_pos - q) / dt), lower)
+        upper = np.where(limited, np.minimum(upper, _position_cap(q, hi_pos, dt, -np.inf)), upper)
+        lower = np.where(limited, np.maximum(lower, _position_cap(q, lo_pos, dt, np.inf)), lower)
         # Narrow ranges or a start on the limit: keep lower <= upper, inside the range.
         crossed = lower > upper
         if np.any(crossed):

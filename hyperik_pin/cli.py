@@ -1,0 +1,371 @@
+"""The ``hyperik`` command: run scenarios, build snake URDFs, plot saved runs.
+
+::
+
+    hyperik run CONFIG [--method NAME] [--qp-backend NAME] [--out DIR] [--json] [--quiet]
+                       [--max-steps N]
+    hyperik build-urdf --joints N [--plane xz|3d] [--link-length L | --link-lengths L1 ...]
+                       [--radius R] [--limit L | --limits L1 ...] [--base-rpy R P Y]
+                       [--name NAME] -o PATH
+    hyperik plot RUN.npz [-o DIR]
+    hyperik methods
+
+Exit status: 0 on success, 2 for a bad config or bad arguments (nothing is written), 1 when
+a run that started fails. Results go to stdout, messages and the progress bar to stderr.
+Heavy modules (Pinocchio, matplotlib) are imported inside the subcommands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+from .exceptions import ConfigError, HyperIKError
+
+if TYPE_CHECKING:
+    from .simulation import RunResult
+
+logger = logging.getLogger("hyperik_pin.cli")
+
+PROG = "hyperik"
+
+#: Files written by ``hyperik run --out DIR`` (besides the three plots).
+RUN_FILE = "run.npz"
+SUMMARY_FILE = "summary.json"
+
+
+# --------------------------------------------------------------------------- helpers
+def _number(text: str) -> float:
+    """A finite number, or an expression in ``pi`` such as ``pi/3`` (argparse type)."""
+    from .config import Reader
+
+    try:
+        return Reader("<command line>", {}).number(text, "value")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(exc.reason) from None
+
+
+def _limit(text: str) -> float | None:
+    """A joint limit L [rad] meaning [-L, L], or ``none`` for an unlimited joint."""
+    if text.strip().lower() in ("none", "null", "inf"):
+        return None
+    return _number(text)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _write_text_atomic(text: str, path: Path) -> None:
+    """Write ``text`` to a temporary file next to ``path``, then ``os.replace`` it."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0o600
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _json_ready(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by ``None`` (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise HyperIKError(f"--out {out}: exists and is not a directory")
+
+
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, description: str) -> Iterator[Callable[[int, int], None] | None]:
+    """A ``progress(step, total)`` callback drawing a tqdm bar on stderr, or None.
+
+    The bar shows only for runs longer than two seconds (tqdm's ``delay``); without tqdm
+    there is no bar.
+    """
+    if not enabled:
+        yield None
+        return
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        logger.debug("tqdm is not installed: no progress bar (pip install tqdm)")
+        yield None
+        return
+    bar = tqdm(total=None, desc=description, unit="step", file=sys.stderr, delay=2.0,
+               dynamic_ncols=True, leave=False)
+    done = 0
+
+    def progress(step: int, total: int) -> None:
+        nonlocal done
+        if bar.total != total:
+            bar.total = total
+        bar.update(step - done)
+        done = step
+
+    try:
+        yield progress
+    finally:
+        bar.close()
+
+
+def _format_table(summary: dict[str, Any], result: RunResult) -> str:
+    """The figures of a run as a human-readable table."""
+    rows: list[tuple[str, str]] = [
+        ("scenario", str(summary["scenario"])),
+        ("method", str(summary["method"])),
+        ("steps", f"{summary['steps']}  ({summary.get('duration_s', 0.0):.2f} s simulated)"),
+        ("dt [s]", f"{summary['dt']:g}"),
+        ("EE error max [m]", f"{summary['ee_error_max_m']:.4g}"
+         + (f"  (t = {summary['ee_error_max_time_s']:.2f} s)" if "ee_error_max_time_s" in summary
+            else "")),
+        ("EE error final [m]", f"{summary['ee_error_final_m']:.4g}"),
+        ("EE error RMS [m]", f"{summary['ee_error_rms_m']:.4g}"),
+        ("joint limit violation max [rad]", f"{summary['joint_limit_violation_max_rad']:.4g}"),
+    ]
+    tail: list[tuple[str, str]] = []
+    if summary.get("clearance_infeasible_steps"):
+        tail.append(("clearance-infeasible steps", str(summary["clearance_infeasible_steps"])))
+    for level, count in summary.get("infeasible_steps_per_level", {}).items():
+        if count:
+            tail.append((f"infeasible steps, level {level}", str(count)))
+    tail += [
+        ("step time median [us]", f"{summary['step_time_median_us']:.1f}"),
+        ("step time p99 [us]", f"{summary['step_time_p99_us']:.1f}"),
+        ("wall time [s]", f"{summary['wall_time_s']:.2f}"),
+    ]
+    width = max(len(k) for k, _ in rows + tail)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    names = list(summary["clearance_min_m"])
+    if names:
+        name_width = max(len("obstacle"), *(len(n) for n in names))
+        lines.append("")
+        lines.append(f"{'obstacle':<{name_width}}  {'min clearance [m]':>17}  {'d_m [m]':>7}  "
+                     f"{'steps < d_m':>11}")
+        for k, name in enumerate(names):
+            lines.append(f"{name:<{name_width}}  {summary['clearance_min_m'][name]:>17.4g}  "
+                         f"{float(result.critical_distance[k]):>7.3g}  "
+                         f"{summary['below_critical_steps'][name]:>11d}")
+        lines.append("")
+    lines += [f"{k:<{width}}  {v}" for k, v in tail]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------ subcommands
+def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
+    from .plots import require_matplotlib, save_thesis_plots
+    from .scenario import load_scenario
+    from .simulation import run_scenario
+    from .solvers import available_solvers
+
+    # Everything that can be refused is checked before anything is written or run.
+    if args.method is not None and args.method not in available_solvers():
+        from .exceptions import UnknownSolverError
+
+        raise UnknownSolverError(args.method, available_solvers())
+    out: Path | None = args.out
+    if out is not None:
+        _check_out_dir(out)
+        require_matplotlib()
+    scenario = load_scenario(args.config)
+    overrides: dict[str, Any] = {}
+    if args.qp_backend is not None:
+        overrides["qp_backend"] = args.qp_backend
+    controller = scenario.controller(args.method, **overrides)  # validates method and backend
+    method = controller.method
+
+    show_bar = not (args.quiet or args.json) and sys.stderr.isatty()
+    try:
+        with _progress_bar(show_bar, f"{scenario.name}/{method}") as progress:
+            result = run_scenario(scenario, args.method, progress=progress,
+                                  max_steps=args.max_steps, **overrides)
+    except HyperIKError as exc:
+        print(f"{PROG}: run failed: {exc}", file=sys.stderr)
+        return 1
+    summary = result.summary()
+
+    written: list[Path] = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        written.append(result.save(out / RUN_FILE))
+        written += save_thesis_plots(result, out)
+        summary_path = out / SUMMARY_FILE
+        _write_text_atomic(json.dumps(_json_ready(summary), indent=2, allow_nan=False) + "\n",
+                           summary_path)
+        written.append(summary_path)
+        for path in written:
+            logger.info("wrote %s", path)
+
+    if args.json:
+        stdout.write(json.dumps(_json_ready(summary), allow_nan=False) + "\n")
+    else:
+        stdout.write(_format_table(summary, result) + "\n")
+        if written:
+            stdout.write(f"\nwrote {', '.join(p.name for p in written)} to {out}\n")
+    return 0
+
+
+def _cmd_build_urdf(args: argparse.Namespace, stdout: TextIO) -> int:
+    from .urdf import SnakeSpec, render_snake_urdf, write_urdf
+
+    n: int = args.joints
+    lengths = tuple(args.link_lengths) if args.link_lengths is not None else (args.link_length,) * n
+    if args.limits is not None:
+        limits = tuple(args.limits)
+    else:
+        limits = (args.limit,) * n
+    options: dict[str, Any] = {}
+    if args.base_rpy is not None:
+        options["base_rpy"] = tuple(args.base_rpy)
+    spec = SnakeSpec(joints=n, plane=args.plane, link_lengths=lengths, link_radius=args.radius,
+                     limits=limits, name=args.name, **options)
+    write_urdf(render_snake_urdf(spec), args.output)
+    logger.info("wrote %s", args.output)
+    if not args.quiet:
+        stdout.write(f"wrote {args.output} ({spec.joints} joints, {spec.plane}, "
+                     f"{spec.total_length:g} m)\n")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace, stdout: TextIO) -> int:
+    from .plots import require_matplotlib, save_thesis_plots
+    from .simulation import load_run
+
+    require_matplotlib()
+    path: Path = args.run
+    try:
+        run = load_run(path)
+    except (OSError, ValueError) as exc:
+        raise HyperIKError(f"{path}: cannot read the run file: {exc}") from None
+    out: Path = args.output if args.output is not None else path.parent
+    _check_out_dir(out)
+    written = save_thesis_plots(run, out)
+    if not args.quiet:
+        for p in written:
+            stdout.write(f"wrote {p}\n")
+    return 0
+
+
+def _cmd_methods(args: argparse.Namespace, stdout: TextIO) -> int:
+    from .solvers import available_solvers
+
+    for name in available_solvers():
+        stdout.write(name + "\n")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hyperik`` (no heavy imports)."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="log INFO (-vv: DEBUG) messages on stderr")
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Strict-priority IK for snake robots: run scenarios, build "
+        "URDFs, plot runs.")
+    # Its own action: the subcommands share ``common``'s, whose default must stay SUPPRESS
+    # so that "hyperik -v run ..." is not reset by the subparser.
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="log INFO (-vv: DEBUG) messages on stderr")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", parents=[common], help="run a scenario and print its figures",
+                         description="Run a scenario (YAML) in closed loop and print its figures.")
+    run.add_argument("config", type=Path, metavar="CONFIG", help="scenario file (YAML)")
+    run.add_argument("--method", metavar="NAME",
+                     help="solver (default: the scenario's; see 'hyperik methods')")
+    run.add_argument("--qp-backend", metavar="NAME", help="QP backend of the hqp solver")
+    run.add_argument("--out", type=Path, metavar="DIR",
+                     help=f"write {RUN_FILE}, the three plots (PNG) and {SUMMARY_FILE} into DIR")
+    run.add_argument("--json", action="store_true",
+                     help="print exactly one JSON object (the figures) on stdout")
+    run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    run.add_argument("--max-steps", type=_positive_int, metavar="N",
+                     help="stop after N control ticks (short runs)")
+    run.set_defaults(handler=_cmd_run)
+
+    urdf = sub.add_parser("build-urdf", parents=[common], help="render a snake URDF from the xacro",
+                          description="Render an N-joint snake from xacro/snake.urdf.xacro.")
+    urdf.add_argument("--joints", type=_positive_int, required=True, metavar="N",
+                      help="number of joints (and links)")
+    urdf.add_argument("--plane", choices=("xz", "3d"), default="xz",
+                      help="xz: planar (joints about -y); 3d: pitch and yaw alternating")
+    lengths = urdf.add_mutually_exclusive_group()
+    lengths.add_argument("--link-length", type=_number, default=0.5, metavar="L",
+                         help="length of every link [m] (default 0.5)")
+    lengths.add_argument("--link-lengths", type=_number, nargs="+", metavar="L",
+                         help="length of each link [m], N values")
+    urdf.add_argument("--radius", type=_number, default=0.01, metavar="R",
+                      help="link radius [m] (default 0.01)")
+    limits = urdf.add_mutually_exclusive_group()
+    limits.add_argument("--limit", type=_limit, default=None, metavar="L",
+                        help="every joint within [-L, L] [rad] (default: none, unlimited)")
+    limits.add_argument("--limits", type=_limit, nargs="+", metavar="L",
+                        help="per-joint limit [rad] or 'none', N values")
+    urdf.add_argument("--base-rpy", type=_number, nargs=3, metavar=("R", "P", "Y"),
+                      help="fixed base rotation, roll pitch yaw [rad]")
+    urdf.add_argument("--name", default="snake", help="robot name (default: snake)")
+    urdf.add_argument("-o", "--output", type=Path, required=True, metavar="PATH",
+                      help="URDF file to write")
+    urdf.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
+    urdf.set_defaults(handler=_cmd_build_urdf)
+
+    plot = sub.add_parser("plot", parents=[common], help="the thesis plots of a saved run",
+                          description="Write ee_error.png, joint_angles.png and clearance.png "
+                          "from a run file.")
+    plot.add_argument("run", type=Path, metavar="RUN.npz", help="run file of 'hyperik run --out'")
+    plot.add_argument("-o", "--output", type=Path, metavar="DIR",
+                      help="output folder (default: the run file's folder)")
+    plot.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
+    plot.set_defaults(handler=_cmd_plot)
+
+    methods = sub.add_parser("methods", parents=[common], help="list the registered solvers")
+    methods.set_defaults(handler=_cmd_methods)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``hyperik``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)  # exits 2 on bad arguments
+    level = logging.WARNING if args.verbose == 0 else logging.INFO if args.verbose == 1 else logging.DEBUG
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
+    handler: Callable[[argparse.Namespace, TextIO], int] = args.handler
+    try:
+        return handler(args, sys.stdout)
+    except HyperIKError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,219 @@
+"""Tests of hyperik_pin.kinematics: tip and point Jacobians against finite differences,
+segment end points against the planar closed form (SPEC §2), the torus start posture."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import hyperik_pin as hk
+from hyperik_pin import Kinematics, RobotModel
+from hyperik_pin.urdf import SnakeSpec
+
+REPO = Path(__file__).resolve().parents[1]
+TORUS_CONFIG = REPO / "configs" / "torus13.yaml"
+SNAKE13_URDF = REPO / "models" / "urdf" / "snake13_planar.urdf"
+
+H = 1e-6  # central-difference step [rad]
+FD_TOL = 1e-7  # central differences: error O(h^2 * |d3p|) + O(eps/h) ~ 1e-9 .. 1e-8
+
+
+def _tip_pose(kin: Kinematics, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    kin.update(q)
+    return kin.tip_position.copy(), kin.tip_rotation.copy()
+
+
+def _fd_tip_jacobian(kin: Kinematics, q: np.ndarray) -> np.ndarray:
+    """Central differences of the tip position and, via log3, of the tip rotation."""
+    n = q.size
+    jac = np.zeros((6, n))
+    for j in range(n):
+        dq = np.zeros(n)
+        dq[j] = H
+        p_plus, r_plus = _tip_pose(kin, q + dq)
+        p_minus, r_minus = _tip_pose(kin, q - dq)
+        jac[:3, j] = (p_plus - p_minus) / (2 * H)
+        # R(q+h) R(q-h)^T = exp([omega] 2h) in the world frame.
+        jac[3:, j] = pin.log3(r_plus @ r_minus.T) / (2 * H)
+    return jac
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("seed", range(4))
+def test_tip_jacobian_matches_finite_differences(make_random_snake, random_q, plane: str,
+                                                 seed: int) -> None:
+    rng = np.random.default_rng(1000 + seed + (0 if plane == "xz" else 100))
+    robot = make_random_snake(rng, plane)
+    kin = Kinematics(robot)
+    for _ in range(3):
+        q = random_q(rng, robot)
+        kin.update(q)
+        analytic = kin.tip_jacobian().copy()
+        assert analytic.shape == (6, robot.nv)
+        numeric = _fd_tip_jacobian(kin, q)
+        np.testing.assert_allclose(analytic, numeric, atol=FD_TOL, rtol=0)
+
+
+def test_planar_tip_jacobian_has_no_out_of_plane_rows(make_random_snake, random_q) -> None:
+    rng = np.random.default_rng(7)
+    robot = make_random_snake(rng, "xz")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot))
+    jac = kin.tip_jacobian()
+    # planar x-z snake: no y velocity, no rotation about x or z, omega_y = -sum of rates
+    np.testing.assert_allclose(jac[[1, 3, 5]], 0.0, atol=1e-14)
+    np.testing.assert_allclose(jac[4], -1.0, atol=1e-14)
+
+
+def _joint_placement(kin: Kinematics, joint: int) -> tuple[np.ndarray, np.ndarray]:
+    placement = kin.data.oMi[joint]  # oMi: joint frame in the world
+    return np.array(placement.rotation), np.array(placement.translation)
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("seed", range(4))
+def test_point_jacobians_match_finite_differences(make_random_snake, random_q, plane: str,
+                                                  seed: int) -> None:
+    rng = np.random.default_rng(2000 + seed + (0 if plane == "xz" else 100))
+    robot = make_random_snake(rng, plane)
+    kin = Kinematics(robot)
+    segs = robot.segments
+    q = random_q(rng, robot)
+    kin.update(q)
+    m = 8
+    links = rng.integers(0, segs.count, m)
+    t = rng.uniform(0.0, 1.0, m)
+    # points on the axis, plus a random body-fixed offset (on the capsule's surface or beyond)
+    points = (kin.segment_start[links] + t[:, None] * (kin.segment_end[links] - kin.segment_start[links])
+              + rng.normal(0.0, 0.05, (m, 3)))
+    analytic = kin.point_jacobians(points, links).copy()
+    assert analytic.shape == (m, 3, robot.nv)
+
+    # each point in its link's joint frame at q
+    local = []
+    for point, link in zip(points, links, strict=True):
+        rot, trans = _joint_placement(kin, int(segs.joint_ids[link]))
+        local.append(rot.T @ (point - trans))
+
+    def world_points(qq: np.ndarray) -> np.ndarray:
+        kin.update(qq)
+        out = np.zeros((m, 3))
+        for i, link in enumerate(links):
+            rot, trans = _joint_placement(kin, int(segs.joint_ids[link]))
+            out[i] = rot @ local[i] + trans
+        return out
+
+    np.testing.assert_allclose(world_points(q), points, atol=1e-12)
+    numeric = np.zeros_like(analytic)
+    for j in range(robot.nv):
+        dq = np.zeros(robot.nv)
+        dq[j] = H
+        numeric[:, :, j] = (world_points(q + dq) - world_points(q - dq)) / (2 * H)
+    np.testing.assert_allclose(analytic, numeric, atol=FD_TOL, rtol=0)
+    # joints after a link do not move it
+    for i, link in enumerate(links):
+        np.testing.assert_array_equal(analytic[i][:, ~segs.support[link]], 0.0)
+
+
+def test_point_jacobian_at_tip_equals_tip_jacobian(make_random_snake, random_q) -> None:
+    rng = np.random.default_rng(3)
+    robot = make_random_snake(rng, "3d")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot))
+    last = robot.segments.count - 1
+    jac = kin.point_jacobians(kin.tip_position[None], np.array([last]))[0]
+    np.testing.assert_allclose(jac, kin.tip_jacobian()[:3], atol=1e-12)
+
+
+def _planar_closed_form(lengths: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SPEC §2: theta = cumsum q, x = sum L cos theta, z = sum L sin theta (y = 0)."""
+    theta = np.cumsum(q)
+    steps = np.column_stack([lengths * np.cos(theta), np.zeros_like(theta),
+                             lengths * np.sin(theta)])
+    ends = np.cumsum(steps, axis=0)
+    starts = np.vstack([np.zeros(3), ends[:-1]])
+    return starts, ends
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_planar_segments_match_closed_form(make_snake, seed: int) -> None:
+    rng = np.random.default_rng(3000 + seed)
+    n = int(rng.integers(3, 21))
+    lengths = rng.uniform(0.1, 0.6, n)
+    spec = SnakeSpec(joints=n, plane="xz", link_lengths=tuple(float(x) for x in lengths),
+                     link_radius=0.01, limits=(None,) * n, name=f"closed{seed}")
+    robot = make_snake(spec)
+    kin = Kinematics(robot)
+    for _ in range(3):
+        q = rng.uniform(-np.pi, np.pi, n)
+        kin.update(q)
+        starts, ends = _planar_closed_form(lengths, q)
+        np.testing.assert_allclose(kin.segment_start, starts, atol=1e-12)
+        np.testing.assert_allclose(kin.segment_end, ends, atol=1e-12)
+        np.testing.assert_allclose(kin.tip_position, ends[-1], atol=1e-12)
+        heading = np.arctan2(kin.tip_rotation[2, 0], kin.tip_rotation[0, 0])
+        total = np.sum(q)
+        assert abs(np.angle(np.exp(1j * (heading - total)))) < 1e-12
+
+
+def test_positive_angle_turns_x_toward_z(make_snake) -> None:
+    """SPEC §2: zero configuration along +x; a positive angle turns the link toward +z."""
+    spec = SnakeSpec(joints=2, plane="xz", link_lengths=(0.5, 0.5), link_radius=0.01,
+                     limits=(None, None), name="two")
+    kin = Kinematics(make_snake(spec))
+    kin.update(np.zeros(2))
+    np.testing.assert_allclose(kin.tip_position, [1.0, 0.0, 0.0], atol=1e-15)
+    kin.update(np.array([np.pi / 2, 0.0]))
+    np.testing.assert_allclose(kin.tip_position, [0.0, 0.0, 1.0], atol=1e-15)
+    kin.update(np.array([0.0, 0.1]))
+    assert kin.tip_position[2] > 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_3d_segments_form_a_chain_of_the_right_lengths(make_random_snake, random_q,
+                                                       seed: int) -> None:
+    rng = np.random.default_rng(4000 + seed)
+    robot = make_random_snake(rng, "3d")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot))
+    lengths = np.linalg.norm(robot.segments.end_local - robot.segments.start_local, axis=1)
+    np.testing.assert_allclose(kin.segment_start[0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(kin.segment_start[1:], kin.segment_end[:-1], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(kin.segment_end - kin.segment_start, axis=1),
+                               lengths, atol=1e-12)
+    np.testing.assert_allclose(kin.tip_position, kin.segment_end[-1], atol=1e-12)
+
+
+def test_update_copies_pinocchio_results(make_random_snake, random_q) -> None:
+    """Values read after one update must not change when the next update runs."""
+    rng = np.random.default_rng(5)
+    robot = make_random_snake(rng, "3d")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot))
+    tip, rot = kin.tip_position, kin.tip_rotation
+    saved = tip.copy(), rot.copy()
+    kin.update(random_q(rng, robot))
+    np.testing.assert_array_equal(tip, saved[0])
+    np.testing.assert_array_equal(rot, saved[1])
+
+
+def test_torus_start_tip_is_below_the_entrance_gap() -> None:
+    """SPEC §2: the torus start (Table 4.1) puts the tip at about (-0.89, 0.93), pointing up."""
+    scenario = hk.load_scenario(TORUS_CONFIG)
+    np.testing.assert_allclose(
+        scenario.q0,
+        -np.pi / np.array([1, 3, 3, 3.5, 4.5, 5, 5, 5, 5.5, 5.5, 5.5, 5.5, 7.5]), rtol=0, atol=1e-15)
+    kin = Kinematics(RobotModel.from_urdf(SNAKE13_URDF))
+    kin.update(scenario.q0)
+    assert kin.tip_position[0] == pytest.approx(-0.89, abs=0.01)
+    assert kin.tip_position[1] == 0.0
+    assert kin.tip_position[2] == pytest.approx(0.93, abs=0.01)
+    # pointing up, toward the gap centred at x = -0.925, z = 1.4
+    assert kin.tip_rotation[2, 0] > 0.9
+    lengths = np.full(13, 0.5)
+    starts, ends = _planar_closed_form(lengths, scenario.q0)
+    np.testing.assert_allclose(kin.segment_start, starts, atol=1e-12)
+    np.testing.assert_allclose(kin.segment_end, ends, atol=1e-12)

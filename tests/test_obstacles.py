@@ -1,0 +1,459 @@
+"""Tests of hyperik_pin.obstacles (and the reduced Jacobian of the obstacle task).
+
+Every distance is checked against an independent analytic formula written here: the
+closest point of a segment to a point, the signed height above a plane, the farthest end
+point from a keep-in centre. Normals and reduced Jacobians are checked by finite
+differences.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hyperik_pin as hk
+from hyperik_pin import Kinematics, ObstacleError
+from hyperik_pin.obstacles import (
+    DistanceEngine,
+    EntranceZone,
+    Obstacle,
+    ObstacleState,
+    PairDistances,
+)
+from hyperik_pin.tasks import ObstacleAvoidanceTask
+
+REPO = Path(__file__).resolve().parents[1]
+TORUS_CONFIG = REPO / "configs" / "torus13.yaml"
+PROTOTYPE_CONFIG = REPO / "configs" / "prototype5.yaml"
+
+FAR = 100.0  # an influence distance that sends every pair to the narrow phase [m]
+
+
+# ------------------------------------------------------------------ analytic references
+def closest_on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Closest point of segment [a, b] to point c (independent of the library)."""
+    v = b - a
+    t = float(np.clip(np.dot(c - a, v) / np.dot(v, v), 0.0, 1.0))
+    return a + t * v
+
+
+def sphere_clearance(a: np.ndarray, b: np.ndarray, c: np.ndarray, big_r: float, r: float) -> float:
+    return float(np.linalg.norm(closest_on_segment(a, b, c) - c)) - big_r - r
+
+
+def random_segments(rng: np.random.Generator, count: int, spread: float = 1.0,
+                    length: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    starts = rng.normal(0.0, spread, (count, 3))
+    direction = rng.normal(0.0, 1.0, (count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    ends = starts + rng.uniform(0.2, 1.0, (count, 1)) * length * 2 * direction
+    return starts, ends
+
+
+def sphere(name: str, center, radius: float, dm: float = 0.05, di: float = 0.1,
+           **kwargs) -> Obstacle:
+    return Obstacle(name, "repulsive_sphere", np.asarray(center, dtype=float), dm, di,
+                    radius=radius, **kwargs)
+
+
+def shifted_clearance(engine: DistanceEngine, starts: np.ndarray, ends: np.ndarray, k: int,
+                      link: int, shift: np.ndarray) -> float:
+    s, e = starts.copy(), ends.copy()
+    s[link] += shift
+    e[link] += shift
+    return float(engine.compute(s, e).clearance[k, link])
+
+
+def assert_normal_increases_clearance(engine: DistanceEngine, starts: np.ndarray,
+                                      ends: np.ndarray, eps: float = 1e-6) -> None:
+    """Translating a link by +-eps n changes its clearance by +-eps (unit normal)."""
+    pairs = engine.compute(starts, ends)
+    checked = 0
+    for k, link in zip(*np.nonzero(pairs.near), strict=True):
+        n = pairs.normals[k, link]
+        assert np.linalg.norm(n) == pytest.approx(1.0, abs=1e-12)
+        plus = shifted_clearance(engine, starts, ends, k, link, eps * n)
+        minus = shifted_clearance(engine, starts, ends, k, link, -eps * n)
+        assert (plus - minus) / (2 * eps) == pytest.approx(1.0, abs=1e-5), (k, link)
+        checked += 1
+    assert checked > 0
+
+
+# ---------------------------------------------------------------- repulsive spheres
+@pytest.mark.parametrize("influence", [0.1, FAR])
+@pytest.mark.parametrize("seed", range(6))
+def test_repulsive_sphere_matches_point_segment_formula(seed: int, influence: float) -> None:
+    rng = np.random.default_rng(seed)
+    n_links = 7
+    starts, ends = random_segments(rng, n_links)
+    radius = rng.uniform(0.0, 0.04, n_links)
+    obstacles = []
+    for i in range(4):
+        # centres near a random link so that penetrations and near pairs occur
+        host = int(rng.integers(n_links))
+        near = starts[host] + rng.uniform(0, 1) * (ends[host] - starts[host])
+        obstacles.append(sphere(f"s{i}", near + rng.normal(0, 0.4, 3), rng.uniform(0.05, 0.5),
+                                di=influence))
+    # one sphere that surely penetrates link 3 (its centre 0.1 m off the link's axis)
+    axis = ends[3] - starts[3]
+    side = np.cross(axis, rng.normal(0, 1, 3))
+    side /= np.linalg.norm(side)
+    obstacles.append(sphere("deep", 0.5 * (starts[3] + ends[3]) + 0.1 * side, 0.3, di=influence))
+    excluded = frozenset({1, 4})
+    obstacles.append(sphere("excl", starts[1], 0.3, di=influence, excluded_links=excluded))
+    engine = DistanceEngine(tuple(obstacles), radius)
+    pairs = engine.compute(starts, ends)
+    assert pairs.clearance.shape == (len(obstacles), n_links)
+    penetrations = 0
+    for k, obs in enumerate(obstacles):
+        for link in range(n_links):
+            if link in obs.excluded_links:
+                assert pairs.clearance[k, link] == np.inf
+                continue
+            expected = sphere_clearance(starts[link], ends[link], obs.center, obs.radius,
+                                        radius[link])
+            assert pairs.clearance[k, link] == pytest.approx(expected, abs=1e-9)
+            penetrations += int(expected < 0)
+    assert penetrations > 0
+
+
+def test_repulsive_sphere_penetration_is_negative_with_points_and_normal() -> None:
+    # A segment along x at height 0.3 through a sphere of radius 0.4 at the origin.
+    engine = DistanceEngine((sphere("s", [0, 0, 0], 0.4),), np.array([0.01]))
+    starts, ends = np.array([[-0.5, 0, 0.3]]), np.array([[0.6, 0, 0.3]])
+    pairs = engine.compute(starts, ends)
+    assert pairs.clearance[0, 0] == pytest.approx(0.3 - 0.4 - 0.01, abs=1e-12)
+    assert pairs.near[0, 0]
+    np.testing.assert_allclose(pairs.normals[0, 0], [0, 0, 1], atol=1e-9)
+    assert pairs.link_points[0, 0][0] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(pairs.obstacle_points[0, 0], [0, 0, 0.4], atol=1e-9)
+    assert_normal_increases_clearance(engine, starts, ends)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_repulsive_sphere_normal_increases_clearance(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    starts, ends = random_segments(rng, 5)
+    obstacles = tuple(sphere(f"s{i}", rng.normal(0, 0.8, 3), rng.uniform(0.1, 0.4), di=FAR)
+                      for i in range(3))
+    engine = DistanceEngine(obstacles, np.full(5, 0.015))
+    pairs = engine.compute(starts, ends)
+    # keep away from the degenerate case of a segment through a centre
+    assert np.all(pairs.clearance + np.array([[o.radius] for o in obstacles]) + 0.015 > 1e-3)
+    assert_normal_increases_clearance(engine, starts, ends)
+    # the critical point pair is separated by the clearance along the normal
+    for k in range(len(obstacles)):
+        for link in range(5):
+            gap = pairs.link_points[k, link] - pairs.obstacle_points[k, link]
+            assert np.dot(gap, pairs.normals[k, link]) == pytest.approx(
+                pairs.clearance[k, link], abs=1e-9)
+
+
+def test_far_pairs_skip_the_narrow_phase_but_keep_exact_clearance() -> None:
+    engine = DistanceEngine((sphere("s", [0, 0, 0], 0.2),), np.array([0.01, 0.01]))
+    starts = np.array([[1.0, 0, 0], [0.25, 0, -1]])
+    ends = np.array([[2.0, 0, 0], [0.25, 0, 1]])
+    pairs = engine.compute(starts, ends)
+    np.testing.assert_allclose(pairs.clearance[0], [0.79, 0.04], atol=1e-12)
+    np.testing.assert_array_equal(pairs.near[0], [False, True])
+
+
+# --------------------------------------------------------------------- half-spaces
+def ceiling(height: float, di: float) -> Obstacle:
+    return Obstacle("ceiling", "half_space", np.array([0.0, 0.0, height]), 0.05, di,
+                    normal=np.array([0.0, 0.0, -1.0]))
+
+
+def half_space_clearance(a, b, point, normal, r) -> float:
+    unit = normal / np.linalg.norm(normal)
+    return float(min((a - point) @ unit, (b - point) @ unit)) - r
+
+
+def test_half_space_far_pairs_match_signed_height() -> None:
+    rng = np.random.default_rng(5)
+    starts, ends = random_segments(rng, 6, spread=0.3)
+    engine = DistanceEngine((ceiling(3.0, 0.1),), np.full(6, 0.01))
+    pairs = engine.compute(starts, ends)
+    for link in range(6):
+        expected = half_space_clearance(starts[link], ends[link], np.array([0, 0, 3.0]),
+                                        np.array([0, 0, -1.0]), 0.01)
+        assert expected > 0.1
+        assert pairs.clearance[0, link] == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_half_space_near_pairs_match_signed_height(seed: int) -> None:
+    """Near pairs go through coal: its half-space must have our solid side (regression)."""
+    rng = np.random.default_rng(200 + seed)
+    starts, ends = random_segments(rng, 6, spread=0.5)
+    normal = rng.normal(0, 1, 3)
+    normal /= np.linalg.norm(normal)
+    point = rng.normal(0, 0.3, 3) - 1.0 * normal
+    obstacle = Obstacle("plane", "half_space", point, 0.05, FAR, normal=normal)
+    engine = DistanceEngine((obstacle,), np.full(6, 0.01))
+    pairs = engine.compute(starts, ends)
+    for link in range(6):
+        expected = half_space_clearance(starts[link], ends[link], point, normal, 0.01)
+        assert pairs.clearance[0, link] == pytest.approx(expected, abs=1e-9)
+        np.testing.assert_allclose(pairs.normals[0, link], normal, atol=1e-9)
+
+
+def test_link_just_below_the_ceiling_is_clear() -> None:
+    """0.05 m below the ceiling (radius 0.01): clearance 0.04, normal pointing down."""
+    engine = DistanceEngine((ceiling(2.3, 0.1),), np.array([0.01]))
+    starts, ends = np.array([[0.0, 0, 2.25]]), np.array([[1.0, 0, 2.25]])
+    pairs = engine.compute(starts, ends)
+    assert pairs.clearance[0, 0] == pytest.approx(0.04, abs=1e-9)
+    np.testing.assert_allclose(pairs.normals[0, 0], [0, 0, -1], atol=1e-9)
+    assert_normal_increases_clearance(engine, starts, ends)
+
+
+def test_half_space_normal_is_normalised() -> None:
+    obs = Obstacle("p", "half_space", np.zeros(3), 0.05, 0.1, normal=np.array([0, 0, -5.0]))
+    np.testing.assert_allclose(obs.normal, [0, 0, -1])
+
+
+# -------------------------------------------------------------- attractive spheres
+@pytest.mark.parametrize("seed", range(5))
+def test_attractive_sphere_is_keep_in(seed: int) -> None:
+    rng = np.random.default_rng(300 + seed)
+    center, big_r = rng.normal(0, 0.2, 3), 1.5
+    starts, ends = random_segments(rng, 8, spread=0.7)
+    radius = rng.uniform(0.0, 0.03, 8)
+    obs = Obstacle("room", "attractive_sphere", center, 0.05, 0.1, radius=big_r)
+    engine = DistanceEngine((obs,), radius)
+    pairs = engine.compute(starts, ends)
+    for link in range(8):
+        far = max(np.linalg.norm(starts[link] - center), np.linalg.norm(ends[link] - center))
+        assert pairs.clearance[0, link] == pytest.approx(big_r - far - radius[link], abs=1e-12)
+
+
+def test_attractive_sphere_normal_points_to_the_centre() -> None:
+    rng = np.random.default_rng(11)
+    obs = Obstacle("room", "attractive_sphere", np.array([0.1, 0, 0.2]), 0.05, FAR, radius=1.2)
+    starts, ends = random_segments(rng, 5, spread=0.3, length=0.3)
+    engine = DistanceEngine((obs,), np.full(5, 0.01))
+    pairs = engine.compute(starts, ends)
+    assert np.all(pairs.near)
+    assert_normal_increases_clearance(engine, starts, ends)
+
+
+# -------------------------------------------------------------- shell with an aperture
+@pytest.fixture
+def shell_engine() -> DistanceEngine:
+    """A wall of radius 1 about the origin, with an aperture (zone r = 0.2) at the bottom."""
+    shell = Obstacle("shell", "attractive_sphere", np.zeros(3), 0.05, 0.1, radius=1.0,
+                     entrance_zones=(EntranceZone(np.array([0.0, 0.0, -1.0]), 0.2),))
+    return DistanceEngine((shell,), np.array([0.01]))
+
+
+def _shell(engine: DistanceEngine, a, b) -> float:
+    return float(engine.compute(np.array([a], dtype=float), np.array([b], dtype=float)).clearance[0, 0])
+
+
+#: The aperture's rim: |p| = 1 and |p - (0, 0, -1)| = 0.2 meet at z = -0.98, radius sqrt(0.0396).
+RIM_RADIUS = math.sqrt(1.0 - 0.98 ** 2)
+
+
+def _not_penalised(clearance: float, *allowed: float) -> bool:
+    """Positive and one of the allowed values (the rim, if modelled, is a solid ring)."""
+    return clearance > 0 and any(clearance == pytest.approx(v, abs=1e-9) for v in allowed)
+
+
+def test_shell_crossing_inside_the_zone_is_not_penalised(shell_engine) -> None:
+    # on the axis of the aperture, wholly inside the zone: ignored, or the rim's distance
+    clearance = _shell(shell_engine, [0, 0, -1.1], [0, 0, -0.9])
+    assert clearance == np.inf or _not_penalised(clearance, RIM_RADIUS - 0.01)
+    # through the zone, out on both sides: the parts outside the zone are 0.2 m from the
+    # wall (outside: z in [-1.3, -1.2]; inside: z in [-0.8, -0.5]), the rim is ~0.199 m away
+    clearance = _shell(shell_engine, [0, 0, -1.3], [0, 0, -0.5])
+    assert _not_penalised(clearance, 0.2 - 0.01, RIM_RADIUS - 0.01)
+
+
+def test_shell_crossing_outside_the_zone_is_penetration(shell_engine) -> None:
+    clearance = _shell(shell_engine, [1.1, 0, 0], [0.95, 0, 0])
+    # deepest side of the crossing: 0.05 inside or 0.1 outside -> the smaller escape, 0.05
+    assert clearance == pytest.approx(-0.05 - 0.01, abs=1e-9)
+    # a chord that leaves the shell and comes back, away from the zone
+    assert _shell(shell_engine, [0.8, 0, 0.8], [0.8, 0, -0.3]) < 0
+
+
+def test_shell_outside_and_inside_are_positive(shell_engine) -> None:
+    # wholly outside: the nearest point's distance to the wall
+    assert _shell(shell_engine, [1.5, 0, 0], [2.0, 0, 0.2]) == pytest.approx(0.5 - 0.01, abs=1e-9)
+    # wholly inside: the farthest point's distance to the wall (keep-in)
+    assert _shell(shell_engine, [0.2, 0, 0], [0.6, 0, 0]) == pytest.approx(0.4 - 0.01, abs=1e-9)
+
+
+def test_shell_normals_increase_clearance() -> None:
+    shell = Obstacle("shell", "attractive_sphere", np.zeros(3), 0.05, FAR, radius=1.0,
+                     entrance_zones=(EntranceZone(np.array([0.0, 0.0, -1.0]), 0.2),))
+    engine = DistanceEngine((shell,), np.full(3, 0.01))
+    starts = np.array([[1.5, 0, 0.1], [0.2, 0.1, 0], [0.3, 0, -1.4]])
+    ends = np.array([[2.0, 0, 0.3], [0.6, 0, 0.2], [-0.2, 0, -1.5]])
+    assert np.all(engine.compute(starts, ends).clearance > 0)
+    assert_normal_increases_clearance(engine, starts, ends)
+
+
+# ------------------------------------------------------------- reduced Jacobian J_d0
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("seed", range(3))
+def test_reduced_jacobian_is_the_clearance_derivative(make_random_snake, random_q, plane: str,
+                                                      seed: int) -> None:
+    rng = np.random.default_rng(400 + seed + (0 if plane == "xz" else 50))
+    robot = make_random_snake(rng, plane)
+    kin = Kinematics(robot)
+    q = random_q(rng, robot)
+    kin.update(q)
+    segs = robot.segments
+    # a sphere next to a random link (clear of it) and a keep-in sphere around everything
+    # (retry until the sphere is clear of every link and one link is clearly the nearest)
+    for _ in range(1000):
+        link = int(rng.integers(1, segs.count))
+        mid = kin.segment_start[link] + rng.uniform(0.2, 0.8) * (kin.segment_end[link]
+                                                               - kin.segment_start[link])
+        offset = rng.normal(0, 1, 3)
+        if plane == "xz":
+            offset[1] = 0.0
+        centre = mid + 0.2 * offset / np.linalg.norm(offset)
+        gaps = np.sort([sphere_clearance(a, b, centre, 0.1, r) for a, b, r in
+                        zip(kin.segment_start, kin.segment_end, segs.radius, strict=True)])
+        if gaps[0] > 0.02 and gaps[1] - gaps[0] > 0.02:
+            break
+    else:
+        pytest.fail("no clear placement found")
+    top = float(np.max(kin.segment_end[:, 2]))
+    obstacles = (
+        sphere("near", centre, 0.1, di=FAR),
+        Obstacle("room", "attractive_sphere", np.array([0.2, 0.1, 0.3]), 0.05, FAR, radius=15.0),
+        Obstacle("ceiling", "half_space", np.array([0.0, 0.0, top + 0.3]), 0.05, FAR,
+                 normal=np.array([0.1, 0.0, -1.0])),
+    )
+    count = len(obstacles)
+    engine = DistanceEngine(obstacles, segs.radius)
+    state = ObstacleState.from_pairs(engine.compute(kin.segment_start, kin.segment_end))
+    assert np.all(state.clearance > 0)
+    task = ObstacleAvoidanceTask(np.full(count, 0.05), np.full(count, FAR), np.full(count, 0.025))
+    jd = task.reduced_jacobians(kin, state.critical_link, state.link_point, state.normal)
+    assert jd.shape == (count, robot.nv)
+
+    def clearances(qq: np.ndarray) -> np.ndarray:
+        kin.update(qq)
+        pairs = engine.compute(kin.segment_start, kin.segment_end)
+        return pairs.clearance[np.arange(count), state.critical_link]
+
+    h = 1e-6
+    numeric = np.zeros_like(jd)
+    for j in range(robot.nv):
+        dq = np.zeros(robot.nv)
+        dq[j] = h
+        numeric[:, j] = (clearances(q + dq) - clearances(q - dq)) / (2 * h)
+    np.testing.assert_allclose(jd, numeric, atol=1e-6)
+
+
+# ------------------------------------------------------------------- ObstacleState
+def test_obstacle_state_picks_the_minimum_link() -> None:
+    rng = np.random.default_rng(9)
+    n_obs, n_links = 4, 6
+    clearance = rng.uniform(-0.1, 1.0, (n_obs, n_links))
+    clearance[2] = np.inf  # every link excluded
+    clearance[3, :3] = np.inf
+    points = rng.normal(size=(n_obs, n_links, 3))
+    obstacle_points = rng.normal(size=(n_obs, n_links, 3))
+    normals = rng.normal(size=(n_obs, n_links, 3))
+    pairs = PairDistances(clearance, points, obstacle_points, normals,
+                          np.isfinite(clearance))
+    state = ObstacleState.from_pairs(pairs)
+    for k in (0, 1, 3):
+        link = int(np.argmin(clearance[k]))
+        assert state.critical_link[k] == link
+        assert state.clearance[k] == clearance[k, link]
+        np.testing.assert_array_equal(state.link_point[k], points[k, link])
+        np.testing.assert_array_equal(state.obstacle_point[k], obstacle_points[k, link])
+        np.testing.assert_array_equal(state.normal[k], normals[k, link])
+    assert state.critical_link[2] == -1
+    assert state.clearance[2] == np.inf
+
+
+def test_obstacle_state_without_obstacles() -> None:
+    engine = DistanceEngine((), np.full(3, 0.01))
+    state = ObstacleState.from_pairs(engine.compute(np.zeros((3, 3)), np.ones((3, 3))))
+    assert state.clearance.shape == (0,)
+    assert state.critical_link.shape == (0,)
+
+
+# -------------------------------------------------------------------- validation
+DM_DI = "critical_distance < influence_distance"
+
+
+@pytest.mark.parametrize(("kwargs", "fragment"), [
+    ({"kind": "repulsive_sphere", "radius": -0.2}, "radius must be > 0"),
+    ({"kind": "attractive_sphere", "radius": 0.0}, "radius must be > 0"),
+    ({"kind": "repulsive_sphere", "radius": float("nan")}, "radius must be > 0"),
+    ({"kind": "repulsive_sphere", "radius": 0.2, "critical_distance": 0.1}, DM_DI),
+    ({"kind": "repulsive_sphere", "radius": 0.2, "critical_distance": 0.2}, DM_DI),
+    ({"kind": "repulsive_sphere", "radius": 0.2, "critical_distance": -0.01}, DM_DI),
+    ({"kind": "half_space", "normal": np.zeros(3)}, "normal must be non-zero"),
+    ({"kind": "repulsive_sphere", "radius": 0.2, "center": np.array([0, np.nan, 0])}, "center"),
+    ({"kind": "repulsive_box", "half_extents": np.array([0.1, 0.0, 0.1])}, "half_extents must be > 0"),
+    ({"kind": "cone", "radius": 0.2}, "unknown kind"),
+])
+def test_obstacle_validation(kwargs: dict, fragment: str) -> None:
+    args = {"name": "bad", "center": np.zeros(3), "critical_distance": 0.05,
+            "influence_distance": 0.1} | kwargs
+    with pytest.raises(ObstacleError, match=fragment) as info:
+        Obstacle(**args)
+    assert "'bad'" in str(info.value)
+
+
+def test_excluded_link_out_of_range_is_refused() -> None:
+    obs = sphere("drum", [0, 0, 0], 0.4, excluded_links=frozenset({5}))
+    with pytest.raises(ObstacleError, match="does not exist"):
+        DistanceEngine((obs,), np.full(5, 0.01))
+
+
+def test_entrance_zone_validation() -> None:
+    with pytest.raises(ObstacleError, match="radius must be > 0"):
+        EntranceZone(np.zeros(3), -1.0)
+    with pytest.raises(ObstacleError, match="center"):
+        EntranceZone(np.zeros(2), 1.0)
+
+
+# ------------------------------------------------------------ the thesis's start states
+def test_torus_start_link_2_is_d_i_from_the_drum() -> None:
+    """SPEC §2: link 1 inside the drum, link 2 exactly d_i = 0.1 m from its surface."""
+    scenario = hk.load_scenario(TORUS_CONFIG)
+    drum = scenario.obstacles[0]
+    assert drum.name == "drum"
+    kin = Kinematics(scenario.robot)
+    kin.update(scenario.q0)
+    r = scenario.robot.segments.radius
+    analytic = np.array([sphere_clearance(a, b, drum.center, drum.radius, rr)
+                         for a, b, rr in zip(kin.segment_start, kin.segment_end, r, strict=True)])
+    assert analytic[0] < 0  # link 1 lies inside the drum
+    assert analytic[1] == pytest.approx(0.1 - 0.01, abs=1e-12)
+    # the same pair through the engine, with the drum not excluding link 2
+    open_drum = sphere("drum", drum.center, drum.radius, di=drum.influence_distance)
+    pairs = DistanceEngine((open_drum,), r).compute(kin.segment_start, kin.segment_end)
+    np.testing.assert_allclose(pairs.clearance[0], analytic, atol=1e-9)
+    # the scenario's drum ignores links 1-3, so the start is clear
+    real = DistanceEngine(scenario.obstacles, r).compute(kin.segment_start, kin.segment_end)
+    np.testing.assert_array_equal(real.clearance[0, :3], np.inf)
+    assert np.all(real.clearance > 0)
+
+
+def test_prototype_start_clears_its_obstacle_by_0_17() -> None:
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    obstacle = scenario.obstacles[0]
+    kin = Kinematics(scenario.robot)
+    kin.update(scenario.q0)
+    surface = min(sphere_clearance(a, b, obstacle.center, obstacle.radius, 0.0)
+                  for a, b in zip(kin.segment_start, kin.segment_end, strict=True))
+    assert surface == pytest.approx(0.17, abs=0.005)
+    state = ObstacleState.from_pairs(DistanceEngine(scenario.obstacles, scenario.robot.segments.radius)
+                                     .compute(kin.segment_start, kin.segment_end))
+    assert state.clearance[0] == pytest.approx(surface - 0.01, abs=1e-9)
+    assert state.critical_link[0] == 1  # link 2 (1-based) is the nearest
