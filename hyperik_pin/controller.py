@@ -67,6 +67,7 @@ class ControllerSettings:
     obstacle_rows: Literal["per_obstacle", "per_link"] = "per_obstacle"
     hqp_obstacle_rows: Literal["per_obstacle", "per_link"] = "per_link"
     posture_gain: float = 0.0
+    joint_centering: Literal["off", "above_pose"] = "off"
     obstacle_guard: bool = True
     damping_epsilon: float = 0.02
     damping_max: float = 0.02
@@ -97,7 +98,8 @@ _NON_NEGATIVE = ("pose_gain", "joint_limit_gain", "obstacle_gain", "obstacle_dam
                  "posture_gain", "damping_max")
 SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_combine": ("stack", "sum"),
             "obstacle_rows": ("per_obstacle", "per_link"),
-            "hqp_obstacle_rows": ("per_obstacle", "per_link")}
+            "hqp_obstacle_rows": ("per_obstacle", "per_link"),
+            "joint_centering": ("off", "above_pose")}
 
 
 @dataclass(frozen=True)
@@ -239,6 +241,14 @@ class Controller:
                                                   + np.nan_to_num(self.robot.upper)), kin.q)
         rest = -self.settings.joint_limit_gain * (kin.q - mid)
         levels = [obstacle_level, pose_level]
+        if self.settings.joint_centering == "above_pose":
+            # The thesis's H e_1 (3.1-3.2): rows of the identity weighted by the joint-limit
+            # activation, pushing toward the centre, below the obstacles and above the tip.
+            limited = np.flatnonzero(self.robot.limited & (bounds.activation > 0))
+            rows = np.eye(self.robot.nv)[limited]
+            target = -self.settings.joint_limit_gain * (kin.q - mid)[limited]
+            levels.insert(1, Level.from_equalities("joint_centering", rows, target,
+                                                   bounds.activation[limited]))
         if self.settings.posture_gain > 0:
             limited = np.flatnonzero(self.robot.limited)
             rows = np.eye(self.robot.nv)[limited]

@@ -457,3 +457,28 @@ def test_prototype_start_clears_its_obstacle_by_0_17() -> None:
                                      .compute(kin.segment_start, kin.segment_end))
     assert state.clearance[0] == pytest.approx(surface - 0.01, abs=1e-9)
     assert state.critical_link[0] == 1  # link 2 (1-based) is the nearest
+
+
+def test_vectorised_shell_matches_the_per_link_reference() -> None:
+    """The all-links shell path agrees with the link-by-link one (clipping, rim, normals)."""
+    shell = Obstacle("outer", "attractive_sphere", np.array([-0.9, 0.0, 3.0]), 0.05, 0.1,
+                     radius=1.45, entrance_zones=(EntranceZone(np.array([-0.925, 0.0, 1.55]), 0.2),))
+    engine = DistanceEngine((shell,), np.full(13, 0.01))
+    rng = np.random.default_rng(123)
+    plane = np.array([1.0, 0.0, 1.0])
+    compared = 0
+    for _ in range(300):
+        centre = np.array([-0.925, 0.0, 1.55]) + rng.normal(0.0, 0.4, 3) * plane
+        starts = centre + rng.normal(0.0, 0.3, (13, 3)) * plane
+        ends = starts + rng.normal(0.0, 0.3, (13, 3)) * plane
+        pairs = engine.compute(starts, ends)
+        for link in range(13):
+            ref = engine._pair(0, shell, starts[link], ends[link], 0.01)
+            if ref is None:
+                assert np.isinf(pairs.clearance[0, link])
+                continue
+            compared += 1
+            assert pairs.clearance[0, link] == pytest.approx(ref[0], abs=1e-12)
+            np.testing.assert_allclose(pairs.link_points[0, link], ref[1], atol=1e-12)
+            np.testing.assert_allclose(pairs.normals[0, link], ref[3], atol=1e-12)
+    assert compared > 1000
