@@ -22,6 +22,85 @@ def skew_batch(v: FloatArray) -> FloatArray:
     return out
 
 
+class SerialChainFK:
+    r"""All joint placements of a serial chain of revolute joints in :math:`O(\log n)` numpy calls.
+
+    Pinocchio computes every joint placement in ``computeJointJacobians``, but reading
+    them back costs a Python call per joint (about 5 µs each). For a serial chain,
+    :math:`{}^oM_k = {}^oM_{k-1}\,P_k\,\exp(\hat a_k q_k)` is a prefix product, computed
+    here as a parallel (Hillis-Steele) scan over batched 4x4 products, with Rodrigues'
+    formula for every joint at once. Checked against Pinocchio in the tests.
+    """
+
+    def __init__(self, model: object) -> None:
+        import pinocchio as pin
+
+        m: pin.Model = model  # type: ignore[assignment]
+        n = m.njoints - 1
+        data = m.createData()
+        q0 = pin.neutral(m)
+        pin.computeJointJacobians(m, data, q0)
+        self.placement = np.zeros((n, 4, 4))
+        self.skew = np.zeros((n, 3, 3))
+        for j in range(1, m.njoints):
+            self.placement[j - 1] = m.jointPlacements[j].homogeneous
+            # local axis: the world angular Jacobian column, rotated back into the joint frame
+            jac = np.reshape(data.J, (6, m.nv))  # eigenpy returns (6,) when nv == 1
+            axis = data.oMi[j].rotation.T @ jac[3:, m.joints[j].idx_v]
+            self.skew[j - 1] = skew_batch(axis[None])[0]
+        self.skew2 = self.skew @ self.skew
+        self.transforms = np.zeros((n, 4, 4))
+        # Planar chains (one axis for all joints, placements after the first pure
+        # translations): every rotation is R_1 exp(K theta_k), theta = cumsum(q), and the
+        # positions are a cumulative sum: O(1) numpy calls.
+        same_axis = bool(np.allclose(self.skew, self.skew[:1], atol=1e-12))
+        straight = bool(np.allclose(self.placement[1:, :3, :3], np.eye(3), atol=1e-12))
+        self.planar = same_axis and straight
+
+    def _rotations(self, angles: FloatArray) -> FloatArray:
+        s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
+        return np.eye(3) + s * self.skew + (1.0 - c) * self.skew2
+
+    @staticmethod
+    def applies_to(model: object) -> bool:
+        """True for a chain 1 -> 2 -> ... of one-dof revolute joints (no prismatic, no tree)."""
+        m = model
+        for j in range(1, m.njoints):  # type: ignore[attr-defined]
+            joint = m.joints[j]  # type: ignore[attr-defined]
+            name = joint.shortname()
+            revolute = "Revolute" in name or name in ("JointModelRX", "JointModelRY", "JointModelRZ")
+            if not (revolute and "Unbounded" not in name and joint.nv == 1
+                    and joint.idx_v == j - 1 and m.parents[j] == j - 1):  # type: ignore[attr-defined]
+                return False
+        return m.njoints > 1  # type: ignore[attr-defined]
+
+    def update(self, q: FloatArray) -> FloatArray:
+        """World placements of every joint, shape (n, 4, 4)."""
+        if self.planar:
+            out = np.zeros_like(self.placement)
+            out[:, 3, 3] = 1.0
+            rot = self.placement[0, :3, :3] @ self._rotations(np.cumsum(q))  # (n, 3, 3)
+            out[:, :3, :3] = rot
+            # p_k = p_{k-1} + R_{k-1} t_k, with p_1 = t_1
+            steps = (rot[:-1] @ self.placement[1:, :3, 3, None])[:, :, 0]
+            out[0, :3, 3] = self.placement[0, :3, 3]
+            out[1:, :3, 3] = self.placement[0, :3, 3] + np.cumsum(steps, axis=0)
+            self.transforms = out
+            return out
+        local = self.placement.copy()
+        local[:, :3, :3] = self.placement[:, :3, :3] @ self._rotations(q)
+        out = local
+        offset = 1
+        n = q.shape[0]
+        while offset < n:
+            nxt = out.copy()
+            nxt[offset:] = out[:-offset] @ out[offset:]
+            out = nxt
+            offset *= 2
+        self.transforms = out
+        return out
+
+
 class Kinematics:
     """Kinematic quantities at one configuration.
 
@@ -44,8 +123,11 @@ class Kinematics:
         self.tip_position: FloatArray = np.zeros(3)
         self.tip_rotation: FloatArray = np.eye(3)
         self._tip_jacobian: FloatArray = np.zeros((6, robot.nv))
+        self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
+        self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
+        self._seg_index = np.array(self._seg_joints, dtype=int) - 1
 
     def update(self, q: FloatArray) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,)."""
@@ -58,12 +140,20 @@ class Kinematics:
         tip = data.oMf[self.robot.tip_frame_id]
         self.tip_position = np.array(tip.translation)
         self.tip_rotation = np.array(tip.rotation)
-        self._tip_jacobian = pin.getFrameJacobian(
-            model, data, self.robot.tip_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        for row, joint in enumerate(self._seg_joints):
-            placement = data.oMi[joint]  # oMi: joint frame in the world
-            self._rotations[row] = placement.rotation
-            self._translations[row] = placement.translation
+        self._tip_jacobian = np.reshape(pin.getFrameJacobian(
+            model, data, self.robot.tip_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED),
+            (6, model.nv))
+        # world-frame joint Jacobians, [v at the world origin; omega], (6, nv)
+        self.joint_jacobian = np.reshape(data.J, (6, model.nv))
+        if self._chain is not None:
+            placements = self._chain.update(self.q)[self._seg_index]
+            self._rotations = placements[:, :3, :3]
+            self._translations = placements[:, :3, 3]
+        else:
+            for row, joint in enumerate(self._seg_joints):
+                placement = data.oMi[joint]  # oMi: joint frame in the world
+                self._rotations[row] = placement.rotation
+                self._translations[row] = placement.translation
         segs = self.robot.segments
         self.segment_start = (np.einsum("lij,lj->li", self._rotations, segs.start_local)
                               + self._translations)
@@ -73,6 +163,22 @@ class Kinematics:
     def tip_jacobian(self) -> FloatArray:
         """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv)."""
         return self._tip_jacobian
+
+    def reduced_jacobians(self, points: FloatArray, links: np.ndarray,
+                          directions: FloatArray) -> FloatArray:
+        r""":math:`d^T J_p` for points fixed to links, eq. (3.8), shape (m, nv).
+
+        With :math:`v_p = v_j + \omega_j \times p`:
+        :math:`d^T v_p = d^T v_j + \omega_j^T (p \times d)`, two matrix products.
+        """
+        jac = self.joint_jacobian  # (6, nv), world frame
+        pxd = np.empty_like(points)
+        pxd[:, 0] = points[:, 1] * directions[:, 2] - points[:, 2] * directions[:, 1]
+        pxd[:, 1] = points[:, 2] * directions[:, 0] - points[:, 0] * directions[:, 2]
+        pxd[:, 2] = points[:, 0] * directions[:, 1] - points[:, 1] * directions[:, 0]
+        out = directions @ jac[:3] + pxd @ jac[3:]
+        out *= self.robot.segments.support[links]
+        return out
 
     def point_jacobians(self, points: FloatArray, links: np.ndarray) -> FloatArray:
         r"""Linear Jacobians of points fixed to links, thesis (3.7).
@@ -88,7 +194,7 @@ class Kinematics:
         Returns:
             Jacobians, shape (m, 3, nv).
         """
-        jac = self.data.J  # (6, nv), world frame: [v at world origin; omega]
+        jac = self.joint_jacobian  # (6, nv), world frame: [v at world origin; omega]
         lin, ang = jac[:3], jac[3:]
         # v_p = v_o - p x omega = lin - skew(p) @ ang
         out = lin[None] - np.einsum("mij,jn->min", skew_batch(points), ang)

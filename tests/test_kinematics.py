@@ -11,6 +11,7 @@ import pytest
 
 import hyperik_pin as hk
 from hyperik_pin import Kinematics, RobotModel
+from hyperik_pin.kinematics import SerialChainFK
 from hyperik_pin.urdf import SnakeSpec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -217,3 +218,23 @@ def test_torus_start_tip_is_below_the_entrance_gap() -> None:
     starts, ends = _planar_closed_form(lengths, scenario.q0)
     np.testing.assert_allclose(kin.segment_start, starts, atol=1e-12)
     np.testing.assert_allclose(kin.segment_end, ends, atol=1e-12)
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("joints", [1, 2, 7, 40])
+def test_serial_chain_fk_matches_pinocchio(make_snake, plane: str, joints: int) -> None:
+    """The batched prefix-product FK equals Pinocchio's joint placements (planar and scan paths)."""
+    rng = np.random.default_rng(joints)
+    spec = SnakeSpec(joints=joints, plane=plane,  # type: ignore[arg-type]
+                     link_lengths=tuple(rng.uniform(0.1, 0.7, joints)), link_radius=0.01,
+                     limits=(None,) * joints, base_rpy=(0.3, -0.2, 0.5))
+    robot = make_snake(spec)
+    assert SerialChainFK.applies_to(robot.model)
+    chain = SerialChainFK(robot.model)
+    assert chain.planar == (plane == "xz" or joints == 1)
+    kin = Kinematics(robot)
+    for _ in range(5):
+        q = rng.uniform(-3.0, 3.0, joints)
+        kin.update(q)
+        expected = np.array([kin.data.oMi[j].homogeneous for j in range(1, joints + 1)])
+        np.testing.assert_allclose(chain.update(q), expected, atol=1e-12)

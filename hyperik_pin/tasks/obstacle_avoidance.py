@@ -67,8 +67,7 @@ class ObstacleAvoidanceTask:
     def reduced_jacobians(self, kin: Kinematics, links: np.ndarray, points: FloatArray,
                           normals: FloatArray) -> FloatArray:
         """:math:`J_{d0} = n_0^T J_0` for each pair, eq. (3.8), shape (m, n)."""
-        jac = kin.point_jacobians(points, links)  # (m, 3, n)
-        return np.einsum("mi,min->mn", normals, jac)
+        return kin.reduced_jacobians(points, links, normals)
 
     def activations(self, state: ObstacleState) -> FloatArray:
         """α of each obstacle (3.12) at its critical clearance, shape (O,)."""
