@@ -294,6 +294,23 @@ class DistanceEngine:
         self._result = coal.DistanceResult()
         self._shapes = [obs.coal_shape() if not obs.is_attractive else None for obs in obstacles]
         self._rims = [shell_rim_points(obs) for obs in obstacles]
+        kinds = [obs.kind for obs in obstacles]
+        shell = np.array([obs.is_attractive and len(obs.entrance_zones) <= 1 for obs in obstacles],
+                         dtype=bool)
+        # Obstacles bounded by a sphere (exact for spheres); zones only raise the clearance.
+        self._round = np.array([i for i, kd in enumerate(kinds)
+                                if kd in ("repulsive_sphere", "repulsive_capsule", "repulsive_box")],
+                               dtype=int)
+        self._round_centers = np.array([obstacles[i].center for i in self._round]).reshape(-1, 3)
+        self._round_radii = np.array([obstacles[i].bounding_radius() for i in self._round])
+        self._planes = np.array([i for i, kd in enumerate(kinds) if kd == "half_space"], dtype=int)
+        self._plane_points = np.array([obstacles[i].center for i in self._planes]).reshape(-1, 3)
+        self._plane_normals = np.array([obstacles[i].normal for i in self._planes]).reshape(-1, 3)
+        self._shells = [i for i in range(len(obstacles)) if shell[i]]
+        self._multi_zone_shells = [i for i, obs in enumerate(obstacles)
+                                   if obs.is_attractive and len(obs.entrance_zones) > 1]
+        self._narrow = ~shell
+        self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
         self._placements = []
         for obs in obstacles:
             if obs.kind in ("repulsive_capsule", "repulsive_box"):
@@ -514,36 +531,49 @@ class DistanceEngine:
         return float(dist[i]) - radius, closest[i] - radius * normal, rim[i].copy(), normal
 
     def compute(self, starts: FloatArray, ends: FloatArray) -> PairDistances:
-        """All pairs at the current link segments, shapes (L, 3) -> :class:`PairDistances`."""
+        """All pairs at the current link segments, shapes (L, 3) -> :class:`PairDistances`.
+
+        Broad phase for all obstacles of a group in one vectorised pass; narrow phase
+        (coal) only for the pairs that the broad phase puts within the influence distance,
+        so the cost grows with the near pairs, not with all pairs.
+        """
         n_obs, n_links = len(self.obstacles), starts.shape[0]
         clearance = np.full((n_obs, n_links), np.inf)
         link_pts = np.zeros((n_obs, n_links, 3))
         obs_pts = np.zeros((n_obs, n_links, 3))
         normals = np.zeros((n_obs, n_links, 3))
-        near = np.zeros((n_obs, n_links), dtype=bool)
-        for k, obs in enumerate(self.obstacles):
-            broad = self._broad(obs, starts, ends)
-            broad[self.excluded[k]] = np.inf
-            clearance[k] = broad
-            if obs.is_attractive and len(obs.entrance_zones) <= 1:
-                d, p_link, p_obs, n = self._attractive_all(k, obs, starts, ends)
-                d[self.excluded[k]] = np.inf
-                clearance[k], link_pts[k], obs_pts[k], normals[k] = d, p_link, p_obs, n
-                near[k] = d < obs.influence_distance
+        r = self.link_radius
+        if self._round.size:
+            v = ends - starts
+            vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
+            w = self._round_centers[:, None, :] - starts[None]  # (S, L, 3)
+            t = np.clip(np.einsum("sli,li->sl", w, v) / vv, 0.0, 1.0)
+            closest = starts[None] + t[..., None] * v[None]
+            dist = np.linalg.norm(closest - self._round_centers[:, None, :], axis=2)
+            clearance[self._round] = dist - self._round_radii[:, None] - r[None]
+        if self._planes.size:
+            rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
+            rel1 = ends[None] - self._plane_points[:, None, :]
+            h0 = np.einsum("pli,pi->pl", rel0, self._plane_normals)
+            h1 = np.einsum("pli,pi->pl", rel1, self._plane_normals)
+            clearance[self._planes] = np.minimum(h0, h1) - r[None]
+        for k in self._multi_zone_shells:  # rare: per-link reference path
+            clearance[k] = -np.inf
+        clearance[self.excluded] = np.inf
+        for k in self._shells:
+            d, p_link, p_obs, n = self._attractive_all(k, self.obstacles[k], starts, ends)
+            d[self.excluded[k]] = np.inf
+            clearance[k], link_pts[k], obs_pts[k], normals[k] = d, p_link, p_obs, n
+        # narrow phase on the near pairs of every other obstacle
+        near_pairs = np.nonzero((clearance < self._influence[:, None]) & self._narrow[:, None])
+        for k, link in zip(*near_pairs, strict=True):
+            result = self._pair(int(k), self.obstacles[k], starts[link], ends[link], float(r[link]))
+            if result is None:
+                clearance[k, link] = np.inf
                 continue
-            candidates = np.flatnonzero(broad < obs.influence_distance)
-            if obs.entrance_zones:
-                # zones can only raise the clearance, so near-ness from the bound is safe
-                candidates = np.flatnonzero(~self.excluded[k])
-            for link in candidates:
-                result = self._pair(k, obs, starts[link], ends[link], self.link_radius[link])
-                if result is None:
-                    clearance[k, link] = np.inf
-                    continue
-                d, p_link, p_obs, n = result
-                clearance[k, link] = d
-                link_pts[k, link], obs_pts[k, link], normals[k, link] = p_link, p_obs, n
-                near[k, link] = d < obs.influence_distance
+            clearance[k, link] = result[0]
+            link_pts[k, link], obs_pts[k, link], normals[k, link] = result[1], result[2], result[3]
+        near = clearance < self._influence[:, None]
         return PairDistances(clearance, link_pts, obs_pts, normals, near)
 
     def _pair(self, k: int, obs: Obstacle, a: FloatArray, b: FloatArray,
