@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -18,6 +19,8 @@ from .obstacles import DistanceEngine, Obstacle, ObstacleState
 from .solvers import Solution, get_solver
 from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
 from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
+
+logger = logging.getLogger(__name__)
 
 #: Target provider: time [s] -> (position (3,), velocity (3,)) in the world [m, m/s].
 TargetFunction = Callable[[float], tuple[FloatArray, FloatArray]]
@@ -112,8 +115,10 @@ class TickReport:
         joint_activation: h_i, (n,). obstacle_activation: α_i, (O,).
         solution: The solver's result with per-level reports.
         solve_time_s: Wall time of the whole tick [s].
-        clearance_infeasible: The obstacle level could not keep a pair clear because
-            higher levels (joint limits) forbid it.
+        clearance_infeasible: A pair below d_m still closes in after the solve: the
+            obstacle level is not being kept (joint bounds forbid it, or the method does
+            not enforce obstacles). ``level_status["obstacles"]`` is then ``infeasible``.
+        level_status: Status of each level by name (``joint_limits``, ``obstacles``, ...).
     """
 
     t: float
@@ -183,10 +188,7 @@ class Controller:
         """Force joint ``index`` to zero velocity from now on (a fault)."""
         self.locked = self.locked.copy()
         self.locked[index] = True
-        self.joint_task = JointLimitTask(
-            self.joint_task.lower, self.joint_task.upper, self.joint_task.band,
-            self.joint_task.gain, self.joint_task.max_velocity, self.joint_task.activation,
-            self.locked)
+        self.joint_task = dataclasses.replace(self.joint_task, locked=self.locked)
 
     # ---------------------------------------------------------------- checking
     def check_start(self, q: FloatArray, *, allow_penetration: bool = False) -> ObstacleState:
@@ -264,42 +266,38 @@ class Controller:
         problem, state, target_pos, h = self.build_problem(q, t)
         solution = self.solver.solve(problem)
         qdot = solution.qdot
+        statuses = {r.name: r.status for r in solution.levels}
         if not np.all(np.isfinite(qdot)):
-            # Never hand a non-finite command to a robot: hold still, say so.
+            # Never hand a non-finite command to a robot: hold still, and say so.
+            logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
+            statuses = {name: "failed" for name in statuses}
         elapsed = time.perf_counter() - start
         self.last_state = state
         axes = list(self.pose_task.position_axes)
         err = float(np.linalg.norm(target_pos[axes] - self.kinematics.tip_position[axes]))
         alpha = self.obstacle_task.activations(state)
-        infeasible = self._clearance_infeasible(problem, state, qdot)
-        statuses = {r.name: r.status for r in solution.levels}
+        infeasible = self._clearance_infeasible(state, qdot)
         if infeasible:
             statuses["obstacles"] = "infeasible"
         return qdot, TickReport(t, self.kinematics.tip_position.copy(), target_pos.copy(), err,
                                 state.clearance.copy(), state.critical_link.copy(), h, alpha,
                                 solution, elapsed, infeasible, statuses)
 
-    def _clearance_infeasible(self, problem: StackProblem, state: ObstacleState,
-                              qdot: FloatArray) -> bool:
-        """True when a pair below d_m still closes in because the joint bounds forbid better.
+    def _clearance_infeasible(self, state: ObstacleState, qdot: FloatArray) -> bool:
+        """True when a pair below d_m still closes in after the solve.
 
-        Checked by asking, per such pair, whether any velocity inside the bounds would
-        open it: the best achievable rate is sum_j max(J_j lo_j, J_j hi_j).
+        Then the obstacle level is not being kept: the joint bounds forbid better, or the
+        solver does not enforce obstacles (the chapter-2 baselines). Every link within d_m
+        of an obstacle is checked, not only the critical one.
         """
-        critical = np.flatnonzero(state.clearance < self.obstacle_task.critical_distance)
-        if critical.size == 0:
+        pairs = state.pairs
+        obs, links = np.nonzero(pairs.clearance < self.obstacle_task.critical_distance[:, None])
+        if obs.size == 0:
             return False
-        links = state.critical_link[critical]
-        jd = self.obstacle_task.reduced_jacobians(self.kinematics, links,
-                                                  state.link_point[critical],
-                                                  state.normal[critical])
-        rate = jd @ qdot
-        lo = np.nan_to_num(problem.lower, neginf=-1e9)
-        hi = np.nan_to_num(problem.upper, posinf=1e9)
-        best = np.sum(np.maximum(jd * lo, jd * hi), axis=1)
-        closing = (rate < 0) & (state.clearance[critical] + rate * self.settings.dt < 0)
-        return bool(np.any(closing & (best <= 1e-9)))
+        jd = self.kinematics.reduced_jacobians(pairs.link_points[obs, links], links,
+                                               pairs.normals[obs, links])
+        return bool(np.any(jd @ qdot < -1e-9))
 
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""
