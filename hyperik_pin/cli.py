@@ -3,11 +3,12 @@
 ::
 
     hyperik run CONFIG [--method NAME] [--qp-backend NAME] [--out DIR] [--json] [--quiet]
-                       [--max-steps N]
+                       [--max-steps N] [--live] [--replay PATH]
     hyperik build-urdf --joints N [--plane xz|3d] [--link-length L | --link-lengths L1 ...]
                        [--radius R] [--limit L | --limits L1 ...] [--base-rpy R P Y]
                        [--name NAME] -o PATH
     hyperik plot RUN.npz [-o DIR]
+    hyperik replay RUN.npz [-o OUT.html] [--config CONFIG] [--fps FPS] [--no-critical-points]
     hyperik methods
 
 Exit status: 0 on success, 2 for a bad config or bad arguments (nothing is written), 1 when
@@ -33,6 +34,7 @@ from .exceptions import ConfigError, HyperIKError
 
 if TYPE_CHECKING:
     from .simulation import RunResult
+    from .viz import ReplayFile
 
 logger = logging.getLogger("hyperik_pin.cli")
 
@@ -41,6 +43,8 @@ PROG = "hyperik"
 #: Files written by ``hyperik run --out DIR`` (besides the three plots).
 RUN_FILE = "run.npz"
 SUMMARY_FILE = "summary.json"
+SNAPSHOTS_FILE = "snapshots.png"
+REPLAY_FILE = "replay.html"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -176,6 +180,44 @@ def _format_table(summary: dict[str, Any], result: RunResult) -> str:
     return "\n".join(lines)
 
 
+def _check_replay_path(path: Path) -> None:
+    if path.is_dir():
+        raise HyperIKError(f"--replay {path}: is a directory (give the HTML file to write)")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise HyperIKError(f"--replay {path}: {path.parent} is not a directory")
+
+
+def _size(n_bytes: int) -> str:
+    return f"{n_bytes / 1e6:.2f} MB" if n_bytes >= 1e5 else f"{n_bytes / 1e3:.1f} kB"
+
+
+@contextlib.contextmanager
+def _live_viewer(enabled: bool, scenario: Any) -> Iterator[Any]:
+    """A :class:`~hyperik_pin.viz.LiveViewer` (its URL on stderr), stopped on exit; or None."""
+    if not enabled:
+        yield None
+        return
+    from .viz import LiveViewer
+
+    live = LiveViewer(scenario)
+    try:
+        print(f"{PROG}: live view at {live.url} (meshcat, localhost only)", file=sys.stderr)
+        yield live
+    finally:
+        live.close()
+
+
+def _finish_live(live: Any, result: RunResult) -> None:
+    """Stream the run to the live view, then wait for Enter when run from a terminal."""
+    frames = live.play(result)
+    logger.info("streamed %d frames to %s", frames, live.url)
+    if sys.stdin.isatty() and sys.stderr.isatty():
+        print(f"{PROG}: the run is loaded as an animation (Open Controls > Animations); "
+              "press Enter to stop the meshcat server", file=sys.stderr)
+        with contextlib.suppress(EOFError):
+            input()
+
+
 # ------------------------------------------------------------------------ subcommands
 def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
     from .plots import require_matplotlib, save_thesis_plots
@@ -189,9 +231,16 @@ def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
 
         raise UnknownSolverError(args.method, available_solvers())
     out: Path | None = args.out
+    replay: Path | None = args.replay
     if out is not None:
         _check_out_dir(out)
         require_matplotlib()
+    if replay is not None:
+        _check_replay_path(replay)
+    if out is not None or replay is not None or args.live:
+        from .viz import require_meshcat
+
+        require_meshcat()
     scenario = load_scenario(args.config)
     overrides: dict[str, Any] = {}
     if args.qp_backend is not None:
@@ -200,26 +249,42 @@ def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
     method = controller.method
 
     show_bar = not (args.quiet or args.json) and sys.stderr.isatty()
-    try:
-        with _progress_bar(show_bar, f"{scenario.name}/{method}") as progress:
-            result = run_scenario(scenario, args.method, progress=progress,
-                                  max_steps=args.max_steps, **overrides)
-    except HyperIKError as exc:
-        print(f"{PROG}: run failed: {exc}", file=sys.stderr)
-        return 1
+    with _live_viewer(args.live, scenario) as live:
+        try:
+            with _progress_bar(show_bar, f"{scenario.name}/{method}") as progress:
+                result = run_scenario(scenario, args.method, progress=progress,
+                                      max_steps=args.max_steps, **overrides)
+        except HyperIKError as exc:
+            print(f"{PROG}: run failed: {exc}", file=sys.stderr)
+            return 1
+        if live is not None:
+            _finish_live(live, result)
     summary = result.summary()
 
     written: list[Path] = []
+    replays: list[ReplayFile] = []
     if out is not None:
+        from .snapshots import save_snapshots
+        from .viz import write_replay
+
         out.mkdir(parents=True, exist_ok=True)
         written.append(result.save(out / RUN_FILE))
         written += save_thesis_plots(result, out)
+        written.append(save_snapshots(scenario, result, out / SNAPSHOTS_FILE))
+        replays.append(write_replay(scenario, result, out / REPLAY_FILE))
+        written.append(replays[-1].path)
         summary_path = out / SUMMARY_FILE
         _write_text_atomic(json.dumps(_json_ready(summary), indent=2, allow_nan=False) + "\n",
                            summary_path)
         written.append(summary_path)
-        for path in written:
-            logger.info("wrote %s", path)
+    if replay is not None:
+        from .viz import write_replay
+
+        replays.append(write_replay(scenario, result, replay))
+    for path in written + [r.path for r in replays if r.path not in written]:
+        logger.info("wrote %s", path)
+    for r in replays:
+        logger.info("%s: %s, %d frames at %g fps", r.path, _size(r.size_bytes), r.frames, r.fps)
 
     if args.json:
         stdout.write(json.dumps(_json_ready(summary), allow_nan=False) + "\n")
@@ -227,6 +292,10 @@ def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
         stdout.write(_format_table(summary, result) + "\n")
         if written:
             stdout.write(f"\nwrote {', '.join(p.name for p in written)} to {out}\n")
+        if replay is not None:
+            r = replays[-1]
+            stdout.write(f"wrote {r.path} ({_size(r.size_bytes)}, {r.frames} frames at "
+                         f"{r.fps:g} fps)\n")
     return 0
 
 
@@ -271,6 +340,47 @@ def _cmd_plot(args: argparse.Namespace, stdout: TextIO) -> int:
     return 0
 
 
+def _replay_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Path:
+    """The scenario file of a replay: --config, else the one the run file records."""
+    if args.config is not None:
+        config: Path = args.config
+        return config
+    if "scenario_path" not in run:
+        raise HyperIKError(f"{args.run}: the run file does not record its scenario file; "
+                           "pass --config CONFIG")
+    return Path(str(run["scenario_path"].item()))
+
+
+def _cmd_replay(args: argparse.Namespace, stdout: TextIO) -> int:
+    from .scenario import load_scenario
+    from .simulation import load_run
+    from .viz import require_meshcat, write_replay
+
+    require_meshcat()
+    path: Path = args.run
+    try:
+        run = load_run(path)
+    except (OSError, ValueError) as exc:
+        raise HyperIKError(f"{path}: cannot read the run file: {exc}") from None
+    output: Path = args.output if args.output is not None else path.parent / REPLAY_FILE
+    _check_replay_path(output)
+    scenario = load_scenario(_replay_scenario(args, run))
+    replay = write_replay(scenario, run, output, fps=args.fps,
+                          critical_points=not args.no_critical_points)
+    logger.info("wrote %s", replay.path)
+    if not args.quiet:
+        stdout.write(f"wrote {replay.path} ({_size(replay.size_bytes)}, {replay.frames} frames "
+                     f"at {replay.fps:g} fps)\n")
+    return 0
+
+
+def _positive_number(text: str) -> float:
+    value = _number(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
 def _cmd_methods(args: argparse.Namespace, stdout: TextIO) -> int:
     from .solvers import available_solvers
 
@@ -301,12 +411,18 @@ def build_parser() -> argparse.ArgumentParser:
                      help="solver (default: the scenario's; see 'hyperik methods')")
     run.add_argument("--qp-backend", metavar="NAME", help="QP backend of the hqp solver")
     run.add_argument("--out", type=Path, metavar="DIR",
-                     help=f"write {RUN_FILE}, the three plots (PNG) and {SUMMARY_FILE} into DIR")
+                     help=f"write {RUN_FILE}, the three plots and {SNAPSHOTS_FILE} (PNG), "
+                     f"{REPLAY_FILE} and {SUMMARY_FILE} into DIR")
     run.add_argument("--json", action="store_true",
                      help="print exactly one JSON object (the figures) on stdout")
     run.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     run.add_argument("--max-steps", type=_positive_int, metavar="N",
                      help="stop after N control ticks (short runs)")
+    run.add_argument("--live", action="store_true",
+                     help="show the run in a meshcat server on 127.0.0.1 (URL on stderr); "
+                     "the server stops at the end")
+    run.add_argument("--replay", type=Path, metavar="PATH",
+                     help="write the run as a self-contained HTML replay (offline, no server)")
     run.set_defaults(handler=_cmd_run)
 
     urdf = sub.add_parser("build-urdf", parents=[common], help="render a snake URDF from the xacro",
@@ -343,6 +459,21 @@ def build_parser() -> argparse.ArgumentParser:
                       help="output folder (default: the run file's folder)")
     plot.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
     plot.set_defaults(handler=_cmd_plot)
+
+    replay = sub.add_parser("replay", parents=[common], help="an offline HTML replay of a saved run",
+                            description="Write a self-contained HTML page (meshcat, no server) "
+                            "that plays a saved run.")
+    replay.add_argument("run", type=Path, metavar="RUN.npz", help="run file of 'hyperik run --out'")
+    replay.add_argument("-o", "--output", type=Path, metavar="OUT.html",
+                        help=f"HTML file to write (default: {REPLAY_FILE} next to the run file)")
+    replay.add_argument("--config", type=Path, metavar="CONFIG",
+                        help="scenario file of the run (default: the one the run file records)")
+    replay.add_argument("--fps", type=_positive_number, default=25.0,
+                        help="frames per simulated second (default 25)")
+    replay.add_argument("--no-critical-points", action="store_true",
+                        help="do not draw the critical pairs of active obstacles")
+    replay.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
+    replay.set_defaults(handler=_cmd_replay)
 
     methods = sub.add_parser("methods", parents=[common], help="list the registered solvers")
     methods.set_defaults(handler=_cmd_methods)

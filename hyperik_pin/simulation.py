@@ -34,6 +34,7 @@ class RunResult:
         level_status: (T, L) strings. solve_time: (T,) [s]. wall_time_s: whole run [s].
         obstacle_names, critical_distance, influence_distance: (O,).
         joint_lower, joint_upper: (n,). clearance_infeasible: (T,) bool.
+        q_final: q after the last step (n,). scenario_path: the scenario file it ran.
     """
 
     scenario: str
@@ -61,6 +62,7 @@ class RunResult:
     joint_upper: FloatArray
     clearance_infeasible: np.ndarray
     q_final: FloatArray
+    scenario_path: str = ""
 
     def summary(self) -> dict[str, Any]:
         """The per-run figures of SPEC §7 as a JSON-ready dict."""
@@ -178,4 +180,5 @@ def run_scenario(scenario: Scenario, method: str | None = None, *,
         rec_status, rec_time, wall, tuple(o.name for o in scenario.obstacles),
         np.array([o.critical_distance for o in scenario.obstacles]),
         np.array([o.influence_distance for o in scenario.obstacles]),
-        scenario.robot.lower.copy(), scenario.robot.upper.copy(), rec_infeasible, q)
+        scenario.robot.lower.copy(), scenario.robot.upper.copy(), rec_infeasible, q,
+        str(scenario.path.resolve()))

@@ -79,7 +79,8 @@ def test_run_out_writes_run_file_plots_and_summary(tmp_path: Path,
     assert main(["run", str(PROTOTYPE), "--max-steps", "50", "--out", str(out), "--json"]) == 0
     stdout = capsys.readouterr().out
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["run.npz", "summary.json", "ee_error.png", "joint_angles.png", "clearance.png"])
+        ["run.npz", "summary.json", "ee_error.png", "joint_angles.png", "clearance.png",
+         "snapshots.png", "replay.html"])
     run = hk.load_run(out / "run.npz")
     assert RUN_ARRAYS <= run.keys()
     steps, n_obs, n = 50, 2, 5
