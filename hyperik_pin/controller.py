@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from .exceptions import ConfigError, StartStateError, TargetError
+from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState
@@ -89,6 +89,12 @@ class ControllerSettings:
             raise ConfigError("<settings>", "controller.obstacle_safety_fraction",
                               f"must be in [0, 1] (d_s = fraction * d_m <= d_m), got "
                               f"{self.obstacle_safety_fraction!r}")
+        from .solvers.qp_backends import known_backends
+
+        if self.qp_backend not in known_backends():
+            raise ConfigError("<settings>", "controller.qp_backend",
+                              f"unknown QP backend {self.qp_backend!r}; valid backends: "
+                              f"{', '.join(known_backends())}")
         for name, valid in SETTING_CHOICES.items():
             if getattr(self, name) not in valid:
                 raise ConfigError("<settings>", f"controller.{name}",
@@ -185,7 +191,11 @@ class Controller:
         self.last_state: ObstacleState | None = None
 
     def lock_joint(self, index: int) -> None:
-        """Force joint ``index`` to zero velocity from now on (a fault)."""
+        """Force joint ``index`` (0-based) to zero velocity from now on (a fault)."""
+        if isinstance(index, bool) or not isinstance(index, int | np.integer) \
+                or not 0 <= index < self.robot.nv:
+            raise SolverError(f"lock_joint: no joint {index!r}; joints are 0..{self.robot.nv - 1} "
+                              f"(0-based; 1..{self.robot.nv} in YAML)")
         self.locked = self.locked.copy()
         self.locked[index] = True
         self.joint_task = dataclasses.replace(self.joint_task, locked=self.locked)
@@ -221,6 +231,12 @@ class Controller:
                                                               FloatArray, FloatArray]:
         """Kinematics, distances and all task matrices at (q, t), without solving."""
         kin = self.kinematics
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.robot.nv,) or not np.all(np.isfinite(q)):
+            bad = np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,) else []
+            where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
+                     f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
+            raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
         kin.update(q)
         state = ObstacleState.from_pairs(
             self.distances.compute(kin.segment_start, kin.segment_end))

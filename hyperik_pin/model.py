@@ -195,6 +195,10 @@ class RobotModel:
         """Override the URDF limits (``±inf`` = unlimited); validates and returns self."""
         if lower.shape != (self.nv,) or upper.shape != (self.nv,):
             raise ModelError(f"{self.source}: limits must have {self.nv} entries")
+        bad = np.flatnonzero(np.isnan(lower) | np.isnan(upper))
+        if bad.size:
+            raise ModelError(f"{self.source}: joint {self.joint_names[int(bad[0])]!r} has a NaN "
+                             "limit; use -inf/inf (or null in YAML) for an unlimited joint")
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
         self._check_limits()
@@ -203,7 +207,7 @@ class RobotModel:
 
 def check_urdf_text(text: str, source: str) -> None:
     """Refuse URDF text with DTDs/entities (XML entity expansion tricks)."""
-    head = text[:4096].upper()
-    if "<!DOCTYPE" in head or "<!ENTITY" in text.upper():
+    upper = text.upper()
+    if "<!DOCTYPE" in upper or "<!ENTITY" in upper:
         raise ModelError(f"{source}: URDF contains a DOCTYPE or ENTITY declaration; "
                          "refused (entity expansion is not allowed)")
