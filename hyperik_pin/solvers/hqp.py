@@ -2,17 +2,17 @@ r"""``hqp``: the task stack as a lexicographic hierarchical QP (SPEC §4, issue 
 
 Symbols (one tick; :math:`n` joints):
 
-=====================  ===========================================================
-:math:`\dot q`          joint velocity [rad/s], shape (n,)
-:math:`\underline{q}, \overline{q}`  hard velocity bounds (the joint-limit level), (n,)
-:math:`A_k, b_k`        equality rows of level :math:`k`, (m_k, n) and (m_k,)
-:math:`C_k, l_k, u_k`   inequality rows of level :math:`k`, (p_k, n) and (p_k,)
-:math:`w_k`             slack of level :math:`k`'s inequality rows, (p_k,)
-:math:`v_k`             achieved violation of those rows, (p_k,), ``>= 0``
-:math:`x_k`             solution after level :math:`k`, (n,)
-:math:`R_k`             orthonormal basis (rows) of the eliminated equality space
-:math:`Z_k`             orthonormal basis (columns) of its complement, (n, n - r_k)
-=====================  ===========================================================
+=====================================  ==============================================
+:math:`\dot q`                          joint velocity [rad/s], shape (n,)
+:math:`\underline{q}, \overline{q}`     hard velocity bounds (the joint-limit level), (n,)
+:math:`A_k, b_k`                        equality rows of level :math:`k`, (m_k, n), (m_k,)
+:math:`C_k, l_k, u_k`                   inequality rows of level :math:`k`, (p_k, n), (p_k,)
+:math:`w`                               slack of level :math:`k`'s inequality rows, (p_k,)
+:math:`v_k`                             achieved violation of those rows, (p_k,), ``>= 0``
+:math:`x_k`                             solution after level :math:`k`, (n,)
+:math:`R_k`                             orthonormal rows spanning the eliminated space
+:math:`Z_k`                             orthonormal basis of its complement, (n, n - r_k)
+=====================================  ==============================================
 
 Level :math:`k` (highest first, after the bounds) solves
 
@@ -27,15 +27,24 @@ Level :math:`k` (highest first, after the bounds) solves
       l_k \le C_k (x_{k-1} + Z_{k-1} z) + w \le u_k & \text{own rows, slack } w
     \end{cases}
 
-with :math:`\dot q = x_{k-1} + Z_{k-1} z`: the equality rows of every higher level are
-kept at their achieved values :math:`A_j \dot q = A_j x_j` by construction (null-space
-elimination, Kanoun et al. 2011; Escande et al. 2014), never re-imposed numerically. The
-residual :math:`(A_k \dot q - b_k, w)` of a level is unique (the minimum-norm point of a
-convex set), so what each level achieves is well defined even when :math:`\dot q` is not.
-The slack :math:`w` is signed: :math:`|w_i|` is the violation of row :math:`i`, and one slack
-per row serves both sides. After the level, :math:`v_k = \max(0, l_k - C_k \dot q,
-C_k \dot q - u_k)`, :math:`A_k Z_{k-1}` is appended to the eliminated space (rank-revealing
-SVD, relative tolerance ``rank_tolerance``) and :math:`x_k = \dot q`.
+and :math:`\dot q = x_{k-1} + Z_{k-1} z`. The equality rows of every higher level keep
+their achieved values :math:`A_j \dot q = A_j x_j` by construction (null-space
+elimination, as in Kanoun et al. 2011 and Escande et al. 2014): they are never re-imposed
+numerically. What a level achieves, the residual :math:`(A_k \dot q - b_k, w)`, is unique
+(the minimum-norm point of a convex set), so it is well defined even where :math:`\dot q`
+is not. The slack is signed: :math:`|w_i|` is the violation of row :math:`i`, one slack
+per row serving both sides. After the level, :math:`v_k = \max(0, l_k - C_k \dot q,
+C_k \dot q - u_k)`, :math:`x_k = \dot q`, and these rows join the eliminated space
+(rank-revealing SVD, relative tolerance ``rank_tolerance``):
+
+* the projected equality rows :math:`A_k Z_{k-1}`;
+* the violated inequality rows (:math:`v_{k,i} > 0`): any lower level that reduced a
+  violation would have lowered this level's optimum, so they are equalities below;
+* the constraints that bind with a multiplier :math:`\lambda_i >` ``dual_tolerance``: from
+  the KKT conditions, every direction :math:`d` that keeps this level optimal has
+  :math:`\lambda^\top G d = -\nabla f^\top d = 0` with each term :math:`\ge 0`, so
+  :math:`G_i d = 0`. Freezing them leaves the levels below without the degenerate
+  vertices (more binding rows than freedom) that stall QP solvers.
 
 A last level, not reported, makes the result the minimum-norm lexicographic optimum:
 :math:`\min \lVert x_K + Z_K z \rVert^2` under the same constraints.
@@ -43,21 +52,26 @@ A last level, not reported, makes the result the minimum-norm lexicographic opti
 Numerics and speed:
 
 * a level without rows is skipped (status ``empty``);
-* a level is first tried in closed form: the minimum-norm least-squares step of its
+* each level is first tried in closed form: the minimum-norm least-squares step of its
   equality rows in the null space, :math:`\Delta = (A_k P)^+ (b_k - A_k x_{k-1})` with
-  :math:`P = I - R^\top R` (zero when it has none); if the result keeps the bounds, the
-  kept slacks and the level's own inequality rows (to ``tolerance``), it *is* the level's
-  optimum (an unconstrained optimum that is feasible). Only otherwise a QP is solved. The
-  minimum-norm level likewise tries :math:`R^\top R\, x_K` first. In the usual tick (no
-  bound binding, obstacles satisfied by the pose step) no QP runs at all;
+  :math:`P = I - R^\top R` (zero without equality rows). If the result keeps the bounds,
+  the kept slacks and the level's own inequality rows (to ``tolerance``), it *is* the
+  level's optimum (an unconstrained optimum that is feasible). The minimum-norm level
+  likewise tries :math:`R^\top R\, x_K` first. In the usual tick (no bound binding,
+  obstacles satisfied by the pose step) no QP runs at all;
+* otherwise a QP in :math:`(z, w)` is solved on a *working set* of the carried
+  constraints: those the closed-form step violates and those that bound at this level
+  on the previous tick. The solution is checked against every carried constraint and the
+  violated ones are added until none is (a relaxation whose optimum is feasible is
+  optimal), so small QPs are solved instead of one row per joint;
 * every carried constraint is relaxed to contain :math:`z = 0`
-  (e.g. :math:`\min(\underline{q} - x, 0) \le Z z`), so each QP is feasible by construction
+  (e.g. :math:`\min(\underline{q} - x, 0) \le Z z`): each QP is feasible by construction,
   and "stay where the levels above left you" is always an answer;
-* the QP is strictly convex through ``regularization``: proxsuite's proximal parameter
-  :math:`\rho`, or a proximal-point term :math:`\tfrac{\mu}{2}\lVert z - z_j\rVert^2` iterated to
-  convergence for qpsolvers backends (see :mod:`.qp_backends`). Neither biases the
-  optimum, unlike a fixed Tikhonov weight, which would leave residuals of order
-  :math:`\mu\,\lVert z \rVert / \sigma` and make reachable levels look ``degraded``;
+* ``regularization`` makes each QP strictly convex without biasing it: it is proxsuite's
+  proximal parameter :math:`\rho`, or the weight of a proximal-point term
+  :math:`\tfrac{\mu}{2}\lVert z - z_j\rVert^2` iterated to convergence for qpsolvers
+  backends (see :mod:`.qp_backends`). A fixed Tikhonov weight would leave residuals of
+  order :math:`\mu\lVert z\rVert/\sigma` and make reachable levels look ``degraded``;
 * the result is clipped to the hard bounds (it moves by at most the QP accuracy), so the
   bounds hold exactly.
 
@@ -87,6 +101,8 @@ logger = logging.getLogger(__name__)
 
 JOINT_LIMITS = "joint_limits"
 
+IntArray = np.ndarray
+
 
 @dataclass(frozen=True)
 class _LevelRows:
@@ -101,6 +117,40 @@ class _LevelRows:
     @property
     def rows(self) -> int:
         return int(self.eq_matrix.shape[0] + self.in_matrix.shape[0])
+
+
+@dataclass(frozen=True)
+class _Carried:
+    """Constraints carried from above, in ``z``: ``low <= matrix z <= high``.
+
+    ``ids`` name each row across ticks: joint ``i``'s bound is ``i``, kept inequality row
+    ``j`` is ``n + j``.
+    """
+
+    matrix: FloatArray  # (k, nz)
+    low: FloatArray  # (k,)
+    high: FloatArray  # (k,)
+    rows_q: FloatArray  # the same rows in joint space, (k, n)
+    ids: IntArray  # (k,)
+
+
+@dataclass(frozen=True)
+class _SlotMemory:
+    """What one slot of the cascade keeps from the previous tick, for warm starts."""
+
+    q: FloatArray  # solution in joint space, (n,)
+    slack: FloatArray  # slack of the level's own rows, (p,)
+    active_ids: IntArray  # ids of the carried rows that bound (next tick's working set)
+
+
+@dataclass(frozen=True)
+class _QPOutcome:
+    y: FloatArray  # (nz + p,)
+    iterations: int
+    carried: _Carried
+    duals: FloatArray  # multiplier of every carried row (0 outside the working set), (k,)
+    own_duals: FloatArray  # (p,)
+    values: FloatArray  # carried.matrix @ z, (k,)
 
 
 @dataclass(frozen=True)
@@ -151,18 +201,21 @@ class HierarchicalQPSolver(Solver):
             (proxsuite's :math:`\\rho`; the proximal-point weight for qpsolvers backends).
             It does not bias the optimum (see the module docstring).
         tolerance: Threshold on a level's equality residual (``degraded`` above it) and on
-            its inequality slack (``infeasible`` above it); also how far a closed-form
-            candidate may miss a constraint and still be accepted.
+            its inequality slack (``infeasible`` above it); also how far a candidate may
+            miss a constraint and still be accepted.
         qp_tolerance: Absolute accuracy asked of the backend (default ``tolerance / 10``):
             finer than ``tolerance`` so that a reachable level is not reported short of it.
-        rank_tolerance: Singular values of a projected equality matrix below
+        rank_tolerance: Singular values of a projected matrix below
             ``rank_tolerance * max(1, ||A_k||_F)`` count as zero.
         active_tolerance: A bound or inequality row within this distance [rad/s, task
             units] of its limit counts as binding (``active``, ``saturated``).
+        dual_tolerance: A constraint that binds at a level's QP optimum with a multiplier
+            above ``dual_tolerance * max(1, max |multiplier|)`` is frozen (kept binding,
+            as an equality) for the levels below.
         backend_options: Backend settings: proxsuite ``qp.settings`` attributes, or keyword
             arguments forwarded to the qpsolvers backend.
         strict: Raise :class:`~hyperik_pin.exceptions.SolverError` when a level's QP fails
-            instead of reporting it ``failed``.
+            instead of reporting the level ``failed``.
 
     Raises:
         UnknownBackendError: No backend of that name.
@@ -175,9 +228,11 @@ class HierarchicalQPSolver(Solver):
     def __init__(self, backend: str = PROXSUITE, regularization: float = 1e-6,
                  tolerance: float = 1e-9, *, qp_tolerance: float | None = None,
                  rank_tolerance: float = 1e-10, active_tolerance: float = 1e-7,
+                 dual_tolerance: float = 1e-7,
                  backend_options: Mapping[str, Any] | None = None, strict: bool = False) -> None:
         for label, value in (("tolerance", tolerance), ("rank_tolerance", rank_tolerance),
-                             ("active_tolerance", active_tolerance)):
+                             ("active_tolerance", active_tolerance),
+                             ("dual_tolerance", dual_tolerance)):
             if not (math.isfinite(value) and value > 0.0):
                 raise SolverError(f"hqp: {label} must be a positive number, got {value!r}")
         if not (math.isfinite(regularization) and regularization >= 0.0):
@@ -192,16 +247,16 @@ class HierarchicalQPSolver(Solver):
         self.qp_tolerance = float(qp_tolerance)
         self.rank_tolerance = float(rank_tolerance)
         self.active_tolerance = float(active_tolerance)
+        self.dual_tolerance = float(dual_tolerance)
         self.strict = strict
         self.backend: QPBackend = make_backend(backend, eps_abs=self.qp_tolerance,
                                                regularization=self.regularization,
                                                options=backend_options)
-        # Warm start per cascade slot: (solution in joint space, slack) of the last tick.
-        self._previous: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._memory: dict[int, _SlotMemory] = {}
 
     def reset(self) -> None:
         """Forget warm starts and backend workspaces."""
-        self._previous.clear()
+        self._memory.clear()
         self.backend.reset()
 
     # ------------------------------------------------------------------ input
@@ -210,29 +265,28 @@ class HierarchicalQPSolver(Solver):
     def _level_rows(level: Level, index: int, n: int) -> _LevelRows:
         eq, ineq = level.equalities, level.inequalities
         where = f"hqp: level {index} ({level.name!r})"
-        if eq.matrix.shape != (eq.rows, n) or eq.target.shape != (eq.rows,) \
-                or eq.activation.shape != (eq.rows,):
+        m, p = eq.matrix.shape[0], ineq.matrix.shape[0]
+        if eq.matrix.shape != (m, n) or eq.target.shape != (m,) or eq.activation.shape != (m,):
             raise SolverError(f"{where}: equality shapes {eq.matrix.shape}, {eq.target.shape}, "
                               f"{eq.activation.shape} do not match (m, {n}), (m,), (m,)")
-        if ineq.matrix.shape != (ineq.rows, n) or ineq.lower.shape != (ineq.rows,) \
-                or ineq.upper.shape != (ineq.rows,):
+        if ineq.matrix.shape != (p, n) or ineq.lower.shape != (p,) or ineq.upper.shape != (p,):
             raise SolverError(f"{where}: inequality shapes {ineq.matrix.shape}, "
                               f"{ineq.lower.shape}, {ineq.upper.shape} do not match "
                               f"(p, {n}), (p,), (p,)")
-        if not (np.all(np.isfinite(eq.matrix)) and np.all(np.isfinite(eq.target))
-                and np.all(np.isfinite(ineq.matrix))):
+        if not (np.isfinite(eq.matrix).all() and np.isfinite(eq.target).all()
+                and np.isfinite(ineq.matrix).all()):
             raise SolverError(f"{where}: non-finite entries in its matrices or targets")
-        if np.any(np.isnan(ineq.lower)) or np.any(np.isnan(ineq.upper)) \
-                or np.any(ineq.lower == np.inf) or np.any(ineq.upper == -np.inf):
-            raise SolverError(f"{where}: inequality bounds must be finite, -inf (lower) or "
-                              "inf (upper)")
-        bad = np.flatnonzero(ineq.lower > ineq.upper)
-        if bad.size:
-            i = int(bad[0])
-            raise SolverError(f"{where}: inequality row {i} has lower {ineq.lower[i]!r} > "
-                              f"upper {ineq.upper[i]!r}")
+        if p:
+            # NaN fails every comparison: one test per side catches NaN and the wrong inf.
+            if not ((ineq.lower < np.inf).all() and (ineq.upper > -np.inf).all()):
+                raise SolverError(f"{where}: inequality bounds must be finite, -inf (lower) "
+                                  "or inf (upper)")
+            if not (ineq.lower <= ineq.upper).all():
+                i = int(np.flatnonzero(ineq.lower > ineq.upper)[0])
+                raise SolverError(f"{where}: inequality row {i} has lower {ineq.lower[i]!r} > "
+                                  f"upper {ineq.upper[i]!r}")
         kept_eq = eq.activation > 0.0
-        kept_in = np.isfinite(ineq.lower) | np.isfinite(ineq.upper)
+        kept_in = (ineq.lower > -np.inf) | (ineq.upper < np.inf)
         if kept_eq.all() and kept_in.all():
             return _LevelRows(eq.matrix, eq.target, ineq.matrix, ineq.lower, ineq.upper)
         return _LevelRows(eq.matrix[kept_eq], eq.target[kept_eq], ineq.matrix[kept_in],
@@ -247,8 +301,7 @@ class HierarchicalQPSolver(Solver):
         upper = np.asarray(problem.upper, dtype=np.float64)
         if lower.shape != (n,) or upper.shape != (n,):
             raise SolverError(f"hqp: bounds of shapes {lower.shape}, {upper.shape}; expected ({n},)")
-        if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower == np.inf) \
-                or np.any(upper == -np.inf):
+        if not ((lower < np.inf).all() and (upper > -np.inf).all()):
             raise SolverError("hqp: velocity bounds must be finite, -inf (lower) or inf (upper)")
         rows = [self._level_rows(level, k, n) for k, level in enumerate(problem.levels)]
 
@@ -263,8 +316,11 @@ class HierarchicalQPSolver(Solver):
         cascade = _Cascade(self, lower, upper)
         bounds_time = time.perf_counter() - start
 
-        outcomes = [cascade.level(k, level_rows) for k, level_rows in enumerate(rows)]
-        cascade.minimum_norm(len(rows))
+        # Gradual underflow (tiny slacks, multipliers, projections) is harmless here; it
+        # must not raise under a caller's np.errstate(all="raise").
+        with np.errstate(under="ignore"):
+            outcomes = [cascade.level(k, level_rows) for k, level_rows in enumerate(rows)]
+            cascade.minimum_norm(len(rows))
 
         qdot = np.clip(cascade.x, lower, upper)
         return self._solution(problem, qdot, outcomes, bounds_time)
@@ -275,13 +331,14 @@ class HierarchicalQPSolver(Solver):
                   bounds_time: float) -> Solution:
         lower, upper = problem.lower, problem.upper
         act = self.active_tolerance
-        finite_lower, finite_upper = np.isfinite(lower), np.isfinite(upper)
-        at_lower = finite_lower & (qdot <= lower + act)
-        at_upper = finite_upper & (qdot >= upper - act)
+        at_lower = qdot <= lower + act  # False where lower = -inf
+        at_upper = qdot >= upper - act
         saturated = at_lower | at_upper
-        bound_rows = int(np.count_nonzero(finite_lower) + np.count_nonzero(finite_upper))
-        gap = np.maximum(lower - upper, 0.0)
-        bound_residual = float(np.linalg.norm(0.5 * gap[np.isfinite(gap)]))
+        bound_rows = int(np.count_nonzero(lower > -np.inf) + np.count_nonzero(upper < np.inf))
+        gap = lower - upper  # -inf where a side is unbounded
+        bound_residual = 0.0
+        if (gap > 0.0).any():
+            bound_residual = float(np.linalg.norm(0.5 * gap[gap > 0.0]))
         if bound_residual > 0.0:
             bound_status: LevelStatus = "infeasible"
         else:
@@ -297,12 +354,16 @@ class HierarchicalQPSolver(Solver):
         rows = outcome.rows
         if rows.rows == 0:
             return LevelReport(name, 0, 0, 0, 0.0, 0.0, 0.0, "empty", 0, outcome.time_s)
-        eq_residual = float(np.linalg.norm(rows.eq_matrix @ qdot - rows.eq_target))
-        values = rows.in_matrix @ qdot
-        slack = float(np.linalg.norm(_violation(values, rows.in_lower, rows.in_upper)))
-        act = self.active_tolerance
-        active = int(np.count_nonzero((values <= rows.in_lower + act)
-                                      | (values >= rows.in_upper - act)))
+        eq_residual = 0.0
+        if rows.eq_matrix.shape[0]:
+            eq_residual = float(np.linalg.norm(rows.eq_matrix @ qdot - rows.eq_target))
+        slack, active = 0.0, 0
+        if rows.in_matrix.shape[0]:
+            values = rows.in_matrix @ qdot
+            slack = float(np.linalg.norm(_violation(values, rows.in_lower, rows.in_upper)))
+            act = self.active_tolerance
+            active = int(np.count_nonzero((values <= rows.in_lower + act)
+                                          | (values >= rows.in_upper - act)))
         status: LevelStatus
         if outcome.failed:
             status = "failed"
@@ -325,7 +386,7 @@ class _Cascade:
         self.n = n = int(lower.shape[0])
         self.lower = lower
         self.upper = upper
-        self.bounded = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+        self.bounded = np.flatnonzero((lower > -np.inf) | (upper < np.inf))
         self.lower_b = lower[self.bounded]
         self.upper_b = upper[self.bounded]
         self.x = np.zeros(n)
@@ -346,45 +407,151 @@ class _Cascade:
     def feasible(self, q: FloatArray) -> bool:
         """Does ``q`` keep the bounds and every kept inequality (to ``tolerance``)?"""
         tol = self.solver.tolerance
-        if np.any(q < self.lower - tol) or np.any(q > self.upper + tol):
+        if (q < self.lower - tol).any() or (q > self.upper + tol).any():
             return False
         if self.kept_matrix.shape[0]:
             values = self.kept_matrix @ q
-            if np.any(values < self.kept_lower - tol) or np.any(values > self.kept_upper + tol):
+            if (values < self.kept_lower - tol).any() or (values > self.kept_upper + tol).any():
                 return False
         return True
 
-    def carried_constraints(self, z_basis: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Bounds and kept inequalities in ``z`` (``q = x + Z z``), relaxed to contain 0."""
-        x = self.x
-        kept = self.kept_matrix.shape[0]
-        nb = self.bounded.shape[0]
-        matrix = np.empty((nb + kept, z_basis.shape[1]))  # (nb + kept, nz)
-        matrix[:nb] = z_basis[self.bounded]
-        low = np.empty(nb + kept)
-        high = np.empty(nb + kept)
-        xb = x[self.bounded]
-        np.minimum(self.lower_b - xb, 0.0, out=low[:nb])
-        np.maximum(self.upper_b - xb, 0.0, out=high[:nb])
-        if kept:
-            matrix[nb:] = self.kept_matrix @ z_basis
-            values = self.kept_matrix @ x
-            np.minimum(self.kept_lower - values, 0.0, out=low[nb:])
-            np.maximum(self.kept_upper - values, 0.0, out=high[nb:])
-        return matrix, low, high
+    def eliminate(self, matrix: FloatArray) -> None:
+        """Append the rows of ``matrix`` (k, n), projected and rank-revealed, to ``R``."""
+        if matrix.shape[0] == 0:
+            return
+        basis = self.row_basis
+        projected = matrix - (matrix @ basis.T) @ basis if basis.shape[0] else matrix
+        _, s_svd, vt_svd = np.linalg.svd(projected, full_matrices=False)
+        threshold = self.solver.rank_tolerance * max(1.0, float(np.linalg.norm(matrix)))
+        rank = int(np.count_nonzero(s_svd > threshold))
+        if rank:
+            self.row_basis = np.vstack((basis, vt_svd[:rank]))
+            self._null_basis = None
 
-    def _solve_qp(self, slot: int, hessian: FloatArray, gradient: FloatArray,
-                  matrix: FloatArray, low: FloatArray, high: FloatArray,
-                  guess: FloatArray | None, what: str) -> tuple[FloatArray | None, int]:
-        result = self.solver.backend.solve(slot, hessian, gradient, matrix, low, high, guess)
-        if result.solved:
+    def carried(self, z_basis: FloatArray) -> _Carried:
+        """Bounds and kept inequalities in ``z`` (``q = x + Z z``), relaxed to contain 0.
+
+        Rows that vanish in ``z`` (a joint or row fixed by the eliminated equalities) hold
+        for every ``z`` and are left out.
+        """
+        x = self.x
+        n = self.n
+        kept = self.kept_matrix.shape[0]
+        rows_q = np.eye(n)[self.bounded]
+        if kept:
+            rows_q = np.vstack((rows_q, self.kept_matrix))  # (k, n)
+        ids = np.concatenate((self.bounded, n + np.arange(kept)))
+        matrix = rows_q @ z_basis  # (k, nz)
+        values = rows_q @ x
+        low = np.minimum(np.concatenate((self.lower_b, self.kept_lower)) - values, 0.0)
+        high = np.maximum(np.concatenate((self.upper_b, self.kept_upper)) - values, 0.0)
+        scale = np.maximum(np.linalg.norm(rows_q, axis=1), 1.0)
+        alive = np.linalg.norm(matrix, axis=1) > 1e-12 * scale
+        if not alive.all():
+            return _Carried(matrix[alive], low[alive], high[alive], rows_q[alive], ids[alive])
+        return _Carried(matrix, low, high, rows_q, ids)
+
+    def _remember(self, slot: int, q: FloatArray, slack: FloatArray,
+                  outcome: _QPOutcome | None = None) -> None:
+        if outcome is None:
+            self.solver._memory[slot] = _SlotMemory(q, slack, np.zeros(0, dtype=np.intp))
+            return
+        carried = outcome.carried
+        tol = self.solver.active_tolerance
+        binding = (outcome.duals != 0.0) | (outcome.values <= carried.low + tol) \
+            | (outcome.values >= carried.high - tol)
+        self.solver._memory[slot] = _SlotMemory(q, slack, carried.ids[binding])
+
+    # ------------------------------------------------------------------- QPs
+
+    def working_set_qp(self, slot: int, z_basis: FloatArray, hessian: FloatArray,
+                       gradient: FloatArray, own_matrix: FloatArray, own_low: FloatArray,
+                       own_high: FloatArray, candidate: FloatArray, what: str, *,
+                       semidefinite: bool) -> _QPOutcome | None:
+        """Solve ``min ½ yᵀHy + gᵀy`` under the carried rows and the level's own rows.
+
+        ``y = (z, w)``; ``own_matrix`` (p, nz + p) holds the level's rows; ``candidate``
+        (nz,) is the closed-form step, whose violated rows start the working set with the
+        rows that bound on the previous tick. Rows that the solution violates are added
+        until it violates none.
+
+        With a ``semidefinite`` Hessian the joint bounds are always in the working set:
+        without them the working-set problem can have an unbounded set of optima (a flat
+        direction that only a dropped bound closes), on which ProxQP drifts without
+        converging. Only the kept inequality rows are then selected.
+        """
+        solver = self.solver
+        tol = solver.tolerance
+        nz = z_basis.shape[1]
+        nvar = hessian.shape[0]
+        p = own_matrix.shape[0]
+        carried = self.carried(z_basis)
+        k = carried.matrix.shape[0]
+        values = carried.matrix @ candidate
+        working = (values < carried.low - tol) | (values > carried.high + tol)
+        if semidefinite:
+            working |= carried.ids < self.n
+        memory = solver._memory.get(slot)
+        guess: FloatArray | None = None
+        if memory is not None:
+            # Primal warm start only: the previous multipliers belong to rows that moved,
+            # and a poor dual guess can stall ProxQP where zeros converge in a few steps.
+            working |= np.isin(carried.ids, memory.active_ids)
+            w_prev = memory.slack if memory.slack.shape[0] == p else np.zeros(p)
+            guess = np.concatenate((z_basis.T @ (memory.q - self.x), w_prev))
+        dual_by_row = np.zeros(k)
+        iterations = 0
+        while True:
+            index = np.flatnonzero(working)
+            size = index.shape[0]
+            matrix = np.zeros((size + p, nvar))  # (size + p, nz + p)
+            matrix[:size, :nz] = carried.matrix[index]
+            matrix[size:] = own_matrix
+            low = np.concatenate((carried.low[index], own_low))
+            high = np.concatenate((carried.high[index], own_high))
+            result = solver.backend.solve(slot, hessian, gradient, matrix, low, high, guess)
+            iterations += result.iterations
+            if not result.solved:
+                if solver.strict:
+                    raise SolverError(f"hqp: QP of {what} failed: {result.message}")
+                logger.warning("hqp: QP of %s failed (%s); keeping the levels above", what,
+                               result.message)
+                return None
             if result.message:
                 logger.debug("hqp %s: %s", what, result.message)
-            return result.x, result.iterations
-        if self.solver.strict:
-            raise SolverError(f"hqp: QP of {what} failed: {result.message}")
-        logger.warning("hqp: QP of %s failed (%s); keeping the levels above", what, result.message)
-        return None, result.iterations
+            y = result.x
+            values = carried.matrix @ y[:nz]
+            missing = ~working & ((values < carried.low - tol) | (values > carried.high + tol))
+            dual_by_row[:] = 0.0
+            own_duals = np.zeros(p)
+            if result.duals.shape[0] == size + p:
+                dual_by_row[index] = result.duals[:size]
+                own_duals = result.duals[size:]
+            if not missing.any():
+                return _QPOutcome(y, iterations, carried, dual_by_row, own_duals, values)
+            working |= missing
+            guess = y
+
+    def _frozen_rows(self, outcome: _QPOutcome, own_rows: FloatArray,
+                     own_values: FloatArray, own_low: FloatArray,
+                     own_high: FloatArray) -> FloatArray:
+        """Joint-space rows that bind with a strong multiplier, to eliminate below."""
+        duals = np.concatenate((outcome.duals, outcome.own_duals))
+        if duals.shape[0] == 0:
+            return np.zeros((0, self.n))
+        scale = max(1.0, float(np.max(np.abs(duals))))
+        strong = np.abs(duals) > self.solver.dual_tolerance * scale
+        if not strong.any():
+            return np.zeros((0, self.n))
+        carried = outcome.carried
+        tol = self.solver.tolerance
+        values = np.concatenate((outcome.values, own_values))
+        low = np.concatenate((carried.low, own_low))
+        high = np.concatenate((carried.high, own_high))
+        binding = strong & (((duals > 0) & (values >= high - tol))
+                            | ((duals < 0) & (values <= low + tol)))
+        k = carried.rows_q.shape[0]
+        return np.vstack((carried.rows_q[binding[:k]], own_rows[binding[k:]]))
 
     # ---------------------------------------------------------------- levels
 
@@ -416,49 +583,49 @@ class _Cascade:
         candidate = x + step
         iterations = 0
         failed = False
+        frozen = np.zeros((0, self.n))
         ok = self.feasible(candidate)
         if ok and p:
-            ok = bool(np.all(_violation(c @ candidate, lo, up) <= solver.tolerance))
+            ok = bool((_violation(c @ candidate, lo, up) <= solver.tolerance).all())
         if ok:
-            q = candidate
-            slack = np.zeros(p)
+            q, slack = candidate, np.zeros(p)
+            self._remember(slot, q, slack)
         else:
-            q, slack, iterations, failed = self._level_qp(slot, rows)
+            q, slack, iterations, failed, frozen = self._level_qp(slot, rows, step)
 
-        self._previous_store(slot, q, slack)
-        violation = _violation(c @ q, lo, up) if p else np.zeros(0)
-        if p:
-            self.kept_matrix = np.vstack((self.kept_matrix, c))
-            self.kept_lower = np.concatenate((self.kept_lower, lo - violation))
-            self.kept_upper = np.concatenate((self.kept_upper, up + violation))
         if rank:
             self.row_basis = np.vstack((self.row_basis, new_rows))
             self._null_basis = None
+        if p:
+            violation = _violation(c @ q, lo, up)
+            # A violated row keeps exactly its violation below (any less would have
+            # lowered this level's optimum): an equality, eliminated like one.
+            pinned = violation > solver.tolerance
+            if pinned.any():
+                frozen = np.vstack((frozen, c[pinned]))
+                keep = ~pinned
+                c, lo, up, violation = c[keep], lo[keep], up[keep], violation[keep]
+            if c.shape[0]:
+                self.kept_matrix = np.vstack((self.kept_matrix, c))
+                self.kept_lower = np.concatenate((self.kept_lower, lo - violation))
+                self.kept_upper = np.concatenate((self.kept_upper, up + violation))
+        self.eliminate(frozen)
         self.x = q
         return _LevelOutcome(rows, rank, sigma_min, iterations, time.perf_counter() - start, failed)
 
-    def _previous_store(self, slot: int, q: FloatArray, slack: FloatArray) -> None:
-        self.solver._previous[slot] = (q, slack)
-
-    def _guess(self, slot: int, z_basis: FloatArray, p: int) -> FloatArray | None:
-        previous = self.solver._previous.get(slot)
-        if previous is None:
-            return None
-        q_prev, w_prev = previous
-        z = z_basis.T @ (q_prev - self.x)
-        w = w_prev if w_prev.shape[0] == p else np.zeros(p)
-        return np.concatenate((z, w))
-
-    def _level_qp(self, slot: int, rows: _LevelRows) -> tuple[FloatArray, FloatArray, int, bool]:
-        """The level's QP in ``(z, w)``; returns ``(q, w, iterations, failed)``."""
+    def _level_qp(self, slot: int, rows: _LevelRows, step: FloatArray
+                  ) -> tuple[FloatArray, FloatArray, int, bool, FloatArray]:
+        """The level's QP in ``(z, w)``; returns ``(q, w, iterations, failed, frozen rows)``."""
         x = self.x
         a, b = rows.eq_matrix, rows.eq_target
         c, lo, up = rows.in_matrix, rows.in_lower, rows.in_upper
         p = c.shape[0]
         z_basis = self.null_basis  # (n, nz)
         nz = z_basis.shape[1]
+        no_rows = np.zeros((0, self.n))
         if nz == 0:  # the levels above fix qdot: nothing to choose
-            return x, np.zeros(p), 0, False
+            self._remember(slot, x, np.zeros(p))
+            return x, np.zeros(p), 0, False, no_rows
         nvar = nz + p
         hessian = np.zeros((nvar, nvar))
         gradient = np.zeros(nvar)
@@ -467,24 +634,23 @@ class _Cascade:
             hessian[:nz, :nz] = az.T @ az
             gradient[:nz] = az.T @ (a @ x - b)
         hessian[nz:, nz:] = np.eye(p)
-        carried, low_c, high_c = self.carried_constraints(z_basis)
-        k = carried.shape[0]
-        matrix = np.zeros((k + p, nvar))  # (k + p, nz + p)
-        matrix[:k, :nz] = carried
-        low = np.empty(k + p)
-        high = np.empty(k + p)
-        low[:k], high[:k] = low_c, high_c
-        if p:
-            matrix[k:, :nz] = c @ z_basis
-            matrix[k:, nz:] = np.eye(p)
-            values = c @ x
-            low[k:] = lo - values
-            high[k:] = up - values
-        solution, iterations = self._solve_qp(slot, hessian, gradient, matrix, low, high,
-                                              self._guess(slot, z_basis, p), f"level {slot}")
-        if solution is None:
-            return x, np.zeros(p), iterations, True
-        return x + z_basis @ solution[:nz], solution[nz:], iterations, False
+        own_matrix = np.zeros((p, nvar))  # (p, nz + p): C Z z + w
+        own_matrix[:, :nz] = c @ z_basis
+        own_matrix[:, nz:] = np.eye(p)
+        values = c @ x
+        own_low, own_high = lo - values, up - values
+        outcome = self.working_set_qp(slot, z_basis, hessian, gradient, own_matrix, own_low,
+                                      own_high, z_basis.T @ step, f"level {slot}",
+                                      semidefinite=True)
+        if outcome is None:
+            self._remember(slot, x, np.zeros(p))
+            return x, np.zeros(p), 0, True, no_rows
+        y = outcome.y
+        q = x + z_basis @ y[:nz]
+        slack = y[nz:]
+        self._remember(slot, q, slack, outcome)
+        frozen = self._frozen_rows(outcome, c, own_matrix @ y, own_low, own_high)
+        return q, slack, outcome.iterations, False, frozen
 
     def minimum_norm(self, slot: int) -> None:
         """The last level: the minimum-norm point of what the levels above allow."""
@@ -493,18 +659,19 @@ class _Cascade:
         candidate = basis.T @ (basis @ x) if basis.shape[0] else np.zeros(self.n)
         if self.feasible(candidate):
             self.x = candidate
-            self._previous_store(slot, candidate, np.zeros(0))
+            self._remember(slot, candidate, np.zeros(0))
             return
         z_basis = self.null_basis
         nz = z_basis.shape[1]
         if nz == 0:
             return
-        matrix, low, high = self.carried_constraints(z_basis)
-        solution, _ = self._solve_qp(slot, np.eye(nz), z_basis.T @ x, matrix, low, high,
-                                     self._guess(slot, z_basis, 0), "the minimum-norm level")
-        if solution is not None:
-            self.x = x + z_basis @ solution
-        self._previous_store(slot, self.x, np.zeros(0))
+        gradient = z_basis.T @ x
+        outcome = self.working_set_qp(slot, z_basis, np.eye(nz), gradient, np.zeros((0, nz)),
+                                      np.zeros(0), np.zeros(0), -gradient,
+                                      "the minimum-norm level", semidefinite=False)
+        if outcome is not None:
+            self.x = x + z_basis @ outcome.y
+        self._remember(slot, self.x, np.zeros(0), outcome)
 
 
 register_solver("hqp", HierarchicalQPSolver)

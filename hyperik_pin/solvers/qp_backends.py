@@ -113,13 +113,17 @@ class QPResult:
         x: Primal solution, shape (n_var,); the initial guess (or zeros) when not solved.
         solved: The backend reports an optimal solution to the requested accuracy.
         iterations: Backend iterations (proxsuite) or proximal rounds (qpsolvers).
-        message: Why it failed; empty when solved.
+        message: Why it failed (or a note when solved); empty otherwise.
+        duals: Multiplier of each constraint row, shape (n_in,): positive where the
+            upper side binds, negative where the lower side binds, 0 when inactive;
+            empty when not solved.
     """
 
     x: FloatArray
     solved: bool
     iterations: int
     message: str = ""
+    duals: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass
@@ -144,7 +148,8 @@ class QPBackend(abc.ABC):
     @abc.abstractmethod
     def solve(self, slot: int, hessian: FloatArray, gradient: FloatArray,
               constraint_matrix: FloatArray, lower: FloatArray, upper: FloatArray,
-              initial_guess: FloatArray | None = None) -> QPResult:
+              initial_guess: FloatArray | None = None,
+              dual_guess: FloatArray | None = None) -> QPResult:
         """Solve one QP.
 
         Args:
@@ -155,6 +160,8 @@ class QPBackend(abc.ABC):
             lower: ``l``, shape (n_in,), ``-inf`` allowed.
             upper: ``u``, shape (n_in,), ``inf`` allowed.
             initial_guess: Primal warm start, shape (n_var,), or None.
+            dual_guess: Multipliers warm start, shape (n_in,) (sign as in
+                :attr:`QPResult.duals`), or None for zeros; backends may ignore it.
         """
 
     def reset(self) -> None:
@@ -165,7 +172,10 @@ class QPBackend(abc.ABC):
 @dataclass
 class _ProxsuiteWorkspace:
     qp: Any
-    sizes: tuple[int, int, int]
+    sizes: tuple[int, int, int]  # (n_var, n_eq, n_in) of the padded problem
+    matrix: FloatArray  # padded C, (n_in, n_var)
+    lower: FloatArray  # padded l, (n_in,)
+    upper: FloatArray  # padded u, (n_in,)
     x: FloatArray
     z: FloatArray
     has_solution: bool = False
@@ -175,29 +185,42 @@ class _ProxsuiteWorkspace:
 class ProxsuiteBackend(QPBackend):
     """Dense ProxQP (proxsuite), one workspace per slot, warm-started across ticks.
 
-    Warm starting passes the previous tick's ``(x, y, z)`` to ``solve`` (with
-    ``InitialGuess.WARM_START``) rather than using ``WARM_START_WITH_PREVIOUS_RESULT``,
-    whose infeasibility test reports false primal infeasibility on drifting problems with
-    the default ``eps_primal_inf``; ``eps_primal_inf``/``eps_dual_inf`` are also set far
-    below their defaults, and a warm solve that is not ``PROXQP_SOLVED`` is retried from a
-    fresh workspace (counted in ``statistics.cold_retries``).
+    A workspace (``proxsuite.proxqp.dense.QP``) is reused, through ``update`` and a warm
+    start, while ``n_var`` does not change and the rows fit: ``n_in`` is padded with free
+    rows (zero, ``-inf <= 0 <= inf``) up to a multiple of ``row_block``, so that a working
+    set that grows or shrinks by a few rows keeps its workspace. A new workspace is made
+    when ``n_var`` changes or the rows do not fit (or would be less than half real).
+
+    Warm starting passes the caller's guesses (else the previous primal solution and zero
+    multipliers) to ``solve`` with ``InitialGuess.WARM_START``, rather than using
+    ``WARM_START_WITH_PREVIOUS_RESULT``, whose infeasibility test reports false primal
+    infeasibility on drifting problems with the default ``eps_primal_inf``.
+    ``eps_primal_inf`` and ``eps_dual_inf`` are set to 0: even 1e-14 gives false
+    certificates, cold, on the degenerate (nearly point-like) feasible sets of the last
+    levels, and the callers' problems are feasible and bounded by construction. The
+    duality-gap test is on: without it a warm start can stop at once on a
+    non-complementary pair (multipliers on rows that no longer bind), "solved" with a
+    wrong solution. A warm solve that is not ``PROXQP_SOLVED`` is retried from a fresh
+    workspace (counted in ``statistics.cold_retries``).
 
     The equilibration (Ruiz preconditioner) is computed when a workspace is initialised
     and kept by ``update``: recomputing it costs more than the solve itself, and any
     positive scaling gives the same solution (residuals are checked unscaled).
 
     Attributes:
-        eps_abs: Absolute primal/dual accuracy (``eps_rel`` is 0).
+        eps_abs: Absolute primal/dual/duality-gap accuracy (relative ones are 0).
         rho: ProxQP's primal proximal parameter: the ``regularization`` of ``hqp``. It
             makes every subproblem strictly convex; ProxQP's outer loop removes its bias,
             so the optimum is the exact one of the semi-definite problem.
-        max_iter: Iteration limit of one solve.
+        max_iter: Iteration limit of one solve (converging solves take tens).
+        row_block: Rows are padded to a multiple of this.
         options: Further ``qp.settings`` attributes, e.g. ``{"verbose": True}``.
     """
 
     eps_abs: float = 1e-10
     rho: float = 1e-6
-    max_iter: int = 10_000
+    max_iter: int = 1000
+    row_block: int = 8
     options: Mapping[str, Any] = field(default_factory=dict)
     name: str = PROXSUITE
 
@@ -223,83 +246,126 @@ class ProxsuiteBackend(QPBackend):
         super().reset()
         self._workspaces.clear()
 
-    def _new_workspace(self, sizes: tuple[int, int, int]) -> _ProxsuiteWorkspace:
+    def _new_workspace(self, n_var: int, n_in: int) -> _ProxsuiteWorkspace:
         proxqp = self._proxqp
-        qp = proxqp.dense.QP(*sizes)
+        padded = -(-n_in // self.row_block) * self.row_block
+        # PrimalDualLDLT always: ``Automatic`` picks PrimalLDLT when rows outnumber
+        # variables, and PrimalLDLT stalls at the iteration limit on the nearly point-like
+        # feasible sets of the last levels (where PrimalDualLDLT converges in a few steps).
+        qp = proxqp.dense.QP(n_var, 0, padded, False, proxqp.dense.HessianType.Dense,
+                             proxqp.dense.DenseBackend.PrimalDualLDLT)
         settings = qp.settings
         settings.eps_abs = self.eps_abs
         settings.eps_rel = 0.0
-        settings.eps_primal_inf = 1e-14
-        settings.eps_dual_inf = 1e-14
+        settings.eps_primal_inf = 0.0
+        settings.eps_dual_inf = 0.0
+        settings.check_duality_gap = True
+        settings.eps_duality_gap_abs = self.eps_abs
+        settings.eps_duality_gap_rel = 0.0
         settings.max_iter = self.max_iter
         settings.verbose = False
         for key, value in self.options.items():
             setattr(settings, key, value)
         self.statistics.initializations += 1
-        return _ProxsuiteWorkspace(qp, sizes, np.zeros(sizes[0]), np.zeros(sizes[2]))
+        return _ProxsuiteWorkspace(qp, (n_var, 0, padded), np.zeros((padded, n_var)),
+                                   np.full(padded, -np.inf), np.full(padded, np.inf),
+                                   np.zeros(n_var), np.zeros(padded))
 
     def solve(self, slot: int, hessian: FloatArray, gradient: FloatArray,
               constraint_matrix: FloatArray, lower: FloatArray, upper: FloatArray,
-              initial_guess: FloatArray | None = None) -> QPResult:
+              initial_guess: FloatArray | None = None,
+              dual_guess: FloatArray | None = None) -> QPResult:
         self.statistics.solves += 1
-        sizes = (int(hessian.shape[0]), 0, int(constraint_matrix.shape[0]))
+        n_var, n_in = int(hessian.shape[0]), int(constraint_matrix.shape[0])
         workspace = self._workspaces.get(slot)
-        if workspace is not None and workspace.sizes == sizes and workspace.has_solution:
+        fits = (workspace is not None and workspace.sizes[0] == n_var
+                and n_in <= workspace.sizes[2] <= max(2 * n_in, n_in + self.row_block))
+        if workspace is not None and fits and workspace.has_solution:
             self.statistics.warm_starts += 1
             result = self._run(workspace, hessian, gradient, constraint_matrix, lower, upper,
-                               initial_guess, warm=True)
+                               initial_guess, dual_guess, warm=True)
             if result.solved:
                 return result
             logger.debug("proxsuite slot %d: warm solve gave %s, retrying cold", slot,
                          result.message)
             self.statistics.cold_retries += 1
-        workspace = self._new_workspace(sizes)
+            initial_guess = dual_guess = None
+        workspace = self._new_workspace(n_var, n_in)
         self._workspaces[slot] = workspace
         result = self._run(workspace, hessian, gradient, constraint_matrix, lower, upper,
-                           initial_guess, warm=False)
+                           initial_guess, dual_guess, warm=False)
+        if not result.solved and (initial_guess is not None or dual_guess is not None):
+            # A poor guess (multipliers of rows that changed) can stall ProxQP: once more
+            # from nothing.
+            self.statistics.cold_retries += 1
+            workspace = self._new_workspace(n_var, n_in)
+            self._workspaces[slot] = workspace
+            result = self._run(workspace, hessian, gradient, constraint_matrix, lower, upper,
+                               None, None, warm=False)
         if not result.solved:
             self.statistics.failures += 1
         return result
 
     def _run(self, workspace: _ProxsuiteWorkspace, hessian: FloatArray, gradient: FloatArray,
              constraint_matrix: FloatArray, lower: FloatArray, upper: FloatArray,
-             initial_guess: FloatArray | None, *, warm: bool) -> QPResult:
+             initial_guess: FloatArray | None, dual_guess: FloatArray | None, *,
+             warm: bool) -> QPResult:
         proxqp = self._proxqp
         qp = workspace.qp
-        n_in = workspace.sizes[2]
-        matrix = constraint_matrix if n_in else None
-        low = lower if n_in else None
-        up = upper if n_in else None
-        guess = initial_guess if initial_guess is not None else workspace.x
+        n_in = constraint_matrix.shape[0]
+        padded = workspace.sizes[2]
+        # Real rows first, free rows after.
+        workspace.matrix[:n_in] = constraint_matrix
+        workspace.matrix[n_in:] = 0.0
+        workspace.lower[:n_in] = lower
+        workspace.lower[n_in:] = -np.inf
+        workspace.upper[:n_in] = upper
+        workspace.upper[n_in:] = np.inf
+        matrix = workspace.matrix if padded else None
+        low = workspace.lower if padded else None
+        up = workspace.upper if padded else None
+        x_guess = initial_guess if initial_guess is not None else workspace.x
+        z_guess = np.zeros(padded)
+        if dual_guess is not None:
+            z_guess[:n_in] = dual_guess
         try:
             if warm:
                 qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
                 qp.update(hessian, gradient, None, None, matrix, low, up)
-                qp.solve(guess, np.zeros(0), workspace.z)
+                qp.solve(x_guess, np.zeros(0), z_guess)
             else:
                 qp.init(hessian, gradient, None, None, matrix, low, up, rho=self.rho)
                 if initial_guess is not None:
                     qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
-                    qp.solve(initial_guess, None, None)
+                    qp.solve(initial_guess, np.zeros(0), z_guess)
                 else:
                     qp.settings.initial_guess = proxqp.InitialGuess.NO_INITIAL_GUESS
                     qp.solve()
         except (RuntimeError, ValueError, TypeError) as exc:  # errors of the bindings
             workspace.has_solution = False
-            return QPResult(guess.copy(), False, 0, f"proxsuite raised {type(exc).__name__}: {exc}")
+            return QPResult(x_guess.copy(), False, 0,
+                            f"proxsuite raised {type(exc).__name__}: {exc}")
         info = qp.results.info
         iterations = int(info.iter)
         x = np.array(qp.results.x, dtype=np.float64)
-        solved = info.status == proxqp.QPSolverOutput.PROXQP_SOLVED and bool(np.all(np.isfinite(x)))
+        solved = info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
+        message = ""
+        if info.status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED:
+            # Degenerate vertices can keep the duality gap just above eps_abs while the
+            # residuals have converged; such a point is accepted, a far-off gap is not.
+            gap_ok = abs(info.duality_gap) <= 100.0 * self.eps_abs * max(1.0, abs(info.objValue))
+            solved = info.pri_res <= self.eps_abs and info.dua_res <= self.eps_abs and gap_ok
+            message = f"accepted at the iteration limit (duality gap {info.duality_gap:.3g})"
+        solved = solved and bool(np.isfinite(x).all())
         if not solved:
             workspace.has_solution = False
-            return QPResult(guess.copy(), False, iterations,
+            return QPResult(x_guess.copy(), False, iterations,
                             f"proxsuite status {info.status.name} after {iterations} iterations "
                             f"(primal residual {info.pri_res:.3g}, dual residual {info.dua_res:.3g})")
         workspace.x = x
         workspace.z = np.array(qp.results.z, dtype=np.float64)
         workspace.has_solution = True
-        return QPResult(x, True, iterations)
+        return QPResult(x, True, iterations, message, duals=workspace.z[:n_in].copy())
 
 
 @dataclass
@@ -348,7 +414,8 @@ class QpsolversBackend(QPBackend):
 
     def solve(self, slot: int, hessian: FloatArray, gradient: FloatArray,
               constraint_matrix: FloatArray, lower: FloatArray, upper: FloatArray,
-              initial_guess: FloatArray | None = None) -> QPResult:
+              initial_guess: FloatArray | None = None,
+              dual_guess: FloatArray | None = None) -> QPResult:
         self.statistics.solves += 1
         n_var = hessian.shape[0]
         finite_upper = np.isfinite(upper)
@@ -365,7 +432,7 @@ class QpsolversBackend(QPBackend):
             try:
                 solution = self._qpsolvers.solve_problem(problem, solver=self.name, initvals=x,
                                                          **self._kwargs)
-            except Exception as exc:  # noqa: BLE001 - any third-party failure is reported
+            except Exception as exc:
                 self.statistics.failures += 1
                 return QPResult(start, False, rounds,
                                 f"qpsolvers backend {self.name!r} raised {type(exc).__name__}: {exc}")
@@ -376,9 +443,23 @@ class QpsolversBackend(QPBackend):
             step = float(np.max(np.abs(solution.x - x))) if n_var else 0.0
             x = np.asarray(solution.x, dtype=np.float64)
             if step <= self.eps_abs:
-                return QPResult(x, True, rounds)
+                return QPResult(x, True, rounds, duals=self._duals(solution.z, finite_upper,
+                                                                   finite_lower))
         return QPResult(x, True, self.max_rounds,
-                        f"proximal rounds stopped at the limit of {self.max_rounds}")
+                        f"proximal rounds stopped at the limit of {self.max_rounds}",
+                        self._duals(solution.z, finite_upper, finite_lower))
+
+    @staticmethod
+    def _duals(z: FloatArray | None, finite_upper: np.ndarray,
+               finite_lower: np.ndarray) -> FloatArray:
+        """Row multipliers (upper positive, lower negative) from those of ``G x <= h``."""
+        duals = np.zeros(finite_upper.shape[0])
+        if z is None or not np.all(np.isfinite(z)):
+            return duals
+        k = int(np.count_nonzero(finite_upper))
+        duals[finite_upper] += z[:k]
+        duals[finite_lower] -= z[k:]
+        return duals
 
 
 def make_backend(name: str, *, eps_abs: float = 1e-10, regularization: float = 1e-6,

@@ -1,0 +1,389 @@
+r"""Latency of one full control tick, ours against pink's ``solve_ik`` on the same robot.
+
+For planar snakes of N joints (total length 6 m, links of 6/N m, joint 1 unlimited, the
+others within ±π/3) and O repulsive spheres scattered along the body of a curled nominal
+posture, this times the whole tick of :class:`hyperik_pin.Controller`,
+
+.. math:: \text{tick} = \texttt{step}(q, t) + \texttt{integrate}(q, \dot q),
+
+i.e. kinematics, distances, the three levels, the solve and the Euler step, while the tip
+target moves on a small circle. In the same run, pink's ``solve_ik`` on the same URDF
+(tip position task, posture task, pink's default configuration and velocity limits, no
+obstacles) is timed the same way: ``set_target`` + ``solve_ik`` + ``integrate_inplace``.
+
+Each configuration runs ``--warmup`` ticks that are not timed, then ``--ticks`` timed
+ticks; the figures are the median and the 99th percentile of ``time.perf_counter`` around
+each tick [µs]. The ratio is ours / pink (medians). Progress goes to stderr.
+
+Examples::
+
+    .venv/bin/python benchmarks/step_latency.py --joints 13 50 --obstacles 5 20 --ticks 200
+    .venv/bin/python benchmarks/step_latency.py --json --plot /tmp/step_latency.png
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread unless the caller says otherwise (set before numpy is imported). On these
+# 2-core machines a multi-threaded OpenBLAS makes matrix products of ~100 columns 20x slower
+# under load (pink's tick at 100 joints: 0.7 ms with one thread, 16 ms with two).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse
+import dataclasses
+import gc
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+import hyperik_pin as hk
+from hyperik_pin.tasks import PoseTask
+
+FloatArray = np.ndarray
+
+#: Total length of every benchmark snake [m]: link length = TOTAL_LENGTH / N.
+TOTAL_LENGTH = 6.0
+#: Radius of every link's capsule [m].
+LINK_RADIUS = 0.01
+#: Limit of joints 2..N [rad] (joint 1 is unlimited, as on the torus robot).
+JOINT_LIMIT = math.pi / 3
+#: Total curl of the nominal posture [rad]: every joint at CURL / N, the body a half circle.
+CURL = math.pi
+#: d_m and d_i of every obstacle [m].
+CRITICAL_DISTANCE = 0.05
+INFLUENCE_DISTANCE = 0.1
+#: Sphere radii are drawn in this range [m].
+RADIUS_RANGE = (0.05, 0.2)
+#: Share of the obstacles placed within d_i of the body (at least one).
+NEAR_FRACTION = 0.1
+#: Clearance at the start [m] of the near obstacles (between d_m and d_i) and of the others.
+NEAR_CLEARANCE = (0.06, 0.09)
+FAR_CLEARANCE = (0.13, 0.6)
+#: Control period [s], and the target circle: radius [m] and period [s].
+DT = 0.01
+CIRCLE_RADIUS = 0.05
+CIRCLE_PERIOD = 3.0
+
+DEFAULT_JOINTS = (5, 13, 25, 50, 100, 200)
+DEFAULT_OBSTACLES = (5, 20, 100)
+METHODS = ("exact", "hqp", "successive")
+
+TargetFunction = Callable[[float], tuple[FloatArray, FloatArray]]
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Tick times of one configuration, and two sanity figures of the run.
+
+    Attributes:
+        median_us, p99_us: Median and 99th percentile of the tick [µs].
+        ee_error_max_m: Largest tip-to-target distance over the timed ticks [m].
+        clearance_min_m: Smallest clearance over the timed ticks [m] (``inf``: none, pink).
+    """
+
+    median_us: float
+    p99_us: float
+    ee_error_max_m: float
+    clearance_min_m: float
+
+
+@dataclass(frozen=True)
+class Row:
+    """One output row (the ``--json`` schema, plus pink's p99)."""
+
+    joints: int
+    obstacles: int
+    method: str
+    median_us: float
+    p99_us: float
+    pink_median_us: float
+    ratio: float
+    pink_p99_us: float
+
+
+@dataclass(frozen=True)
+class BenchRobot:
+    """A benchmark snake: its URDF, our model and its nominal curled posture (N,) [rad]."""
+
+    joints: int
+    urdf: Path
+    robot: hk.RobotModel
+    q_nominal: FloatArray
+
+
+# ------------------------------------------------------------------------ set-up
+def make_robot(joints: int) -> BenchRobot:
+    """The planar snake of ``joints`` joints and its nominal posture (a half circle)."""
+    spec = hk.SnakeSpec.uniform(joints, TOTAL_LENGTH / joints, (None,) + (JOINT_LIMIT,) * (joints - 1),
+                                plane="xz", link_radius=LINK_RADIUS, name=f"bench_snake{joints}")
+    urdf = hk.snake_urdf_path(spec)
+    robot = hk.RobotModel.from_urdf(urdf)
+    angle = CURL / joints
+    if angle >= JOINT_LIMIT - 0.1:  # keep the nominal posture off the joint-limit band
+        raise ValueError(f"{joints} joints: nominal angle {angle:.3f} rad is too close to the limit")
+    return BenchRobot(joints, urdf, robot, np.full(joints, angle))
+
+
+def body_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
+    """Clearance of spheres to the capsule links (eqs. 3.5-3.6): min over links, shape (O,) [m]."""
+    v = ends - starts  # (L, 3)
+    w = centers[:, None, :] - starts[None]  # (O, L, 3)
+    t = np.clip(np.einsum("olk,lk->ol", w, v) / np.einsum("lk,lk->l", v, v), 0.0, 1.0)
+    closest = starts[None] + t[..., None] * v[None]
+    dist = np.linalg.norm(centers[:, None, :] - closest, axis=2)
+    return np.min(dist, axis=1) - radii - LINK_RADIUS
+
+
+def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: int) -> tuple[hk.Obstacle, ...]:
+    """``count`` spheres beside the body, in its plane: a few within d_i, the rest beyond.
+
+    Each sphere sits beside a random point of the body, on a random side, its centre along
+    the in-plane normal; a draw is kept only when its clearance to the *whole* body falls in
+    the wanted range (no penetration, no sphere within d_m at the start).
+    """
+    rng = np.random.default_rng(seed)
+    lengths = np.linalg.norm(ends - starts, axis=1)
+    cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
+    n_near = max(1, round(NEAR_FRACTION * count))
+    obstacles: list[hk.Obstacle] = []
+    attempts = 0
+    while len(obstacles) < count:
+        attempts += 1
+        if attempts > 1000 * count:
+            raise RuntimeError(f"could not place {count} obstacles beside the body")
+        near = len(obstacles) < n_near
+        low, high = NEAR_CLEARANCE if near else FAR_CLEARANCE
+        s = rng.uniform(0.05, 1.0) * cumulative[-1]
+        link = min(int(np.searchsorted(cumulative, s, side="right")) - 1, len(lengths) - 1)
+        tangent = (ends[link] - starts[link]) / lengths[link]
+        point = starts[link] + (s - cumulative[link]) * tangent
+        normal = np.array([-tangent[2], 0.0, tangent[0]]) * rng.choice([-1.0, 1.0])
+        radius = rng.uniform(*RADIUS_RANGE)
+        wanted = rng.uniform(low, high)
+        center = point + (wanted + radius + LINK_RADIUS) * normal
+        clearance = float(body_clearance(center[None], np.array([radius]), starts, ends)[0])
+        if not low <= clearance <= high:
+            continue
+        obstacles.append(hk.Obstacle(f"sphere_{len(obstacles)}", "repulsive_sphere", center,
+                                     CRITICAL_DISTANCE, INFLUENCE_DISTANCE, radius=radius))
+    return tuple(obstacles)
+
+
+def circle_target(start: FloatArray) -> TargetFunction:
+    """Tip target on a circle in the x-z plane through ``start`` (at t = 0) [m, m/s]."""
+    omega = 2.0 * math.pi / CIRCLE_PERIOD
+    center = start - np.array([CIRCLE_RADIUS, 0.0, 0.0])
+
+    def target(t: float) -> tuple[FloatArray, FloatArray]:
+        c, s = math.cos(omega * t), math.sin(omega * t)
+        position = center + CIRCLE_RADIUS * np.array([c, 0.0, s])
+        velocity = CIRCLE_RADIUS * omega * np.array([-s, 0.0, c])
+        return position, velocity
+
+    return target
+
+
+def summarize(samples: list[float], errors: list[float], clearances: list[float]) -> Timing:
+    ticks = np.asarray(samples) * 1e6
+    return Timing(float(np.median(ticks)), float(np.percentile(ticks, 99)),
+                  float(max(errors)), float(min(clearances)))
+
+
+# ------------------------------------------------------------------------ timing
+def time_ours(bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str, target: TargetFunction,
+              ticks: int, warmup: int, qp_backend: str | None = None) -> Timing:
+    """Median and p99 of ``Controller.step`` + ``Controller.integrate`` [µs].
+
+    Default controller settings (``dt`` = :data:`DT`), ``qp_backend`` overriding the default
+    backend of ``hqp`` when given.
+    """
+    settings = hk.ControllerSettings(dt=DT)
+    if qp_backend is not None:
+        settings = dataclasses.replace(settings, qp_backend=qp_backend)
+    controller = hk.Controller(bench.robot, obstacles, target, method, settings,
+                               PoseTask(position_axes=(0, 2), gain=10.0))
+    q = bench.q_nominal.copy()
+    controller.check_start(q)  # no penetration at the start
+    samples: list[float] = []
+    errors: list[float] = []
+    clearances: list[float] = []
+    gc.collect()
+    for k in range(warmup + ticks):
+        begin = time.perf_counter()
+        qdot, report = controller.step(q, k * DT)
+        q = controller.integrate(q, qdot)
+        elapsed = time.perf_counter() - begin
+        if k >= warmup:
+            samples.append(elapsed)
+            errors.append(report.ee_error)
+            clearances.append(float(np.min(report.clearance, initial=math.inf)))
+    return summarize(samples, errors, clearances)
+
+
+def time_pink(bench: BenchRobot, target: TargetFunction, ticks: int, warmup: int, solver: str) -> Timing:
+    """Median and p99 of pink's ``set_target`` + ``solve_ik`` + ``integrate_inplace`` [µs].
+
+    The same URDF, loaded by Pinocchio; joint 1's ±1e6 rad URDF limits go to pink as they
+    are (pink's ConfigurationLimit keeps the joint, with bounds it never reaches).
+    """
+    try:
+        import pink
+        import pinocchio as pin
+        from pink.tasks import FrameTask, PostureTask
+    except ImportError as error:
+        raise SystemExit(f"pink is not installed ({error}): pip install -e '.[bench]'") from error
+    model = pin.buildModelFromUrdf(str(bench.urdf))
+    configuration = pink.Configuration(model, model.createData(), bench.q_nominal.copy())
+    tip_task = FrameTask("tip", position_cost=1.0, orientation_cost=0.0)
+    posture_task = PostureTask(cost=1e-3)
+    posture_task.set_target(bench.q_nominal.copy())
+    tasks = [tip_task, posture_task]
+    goal = configuration.get_transform_frame_to_world("tip").copy()
+    samples: list[float] = []
+    errors: list[float] = []
+    gc.collect()
+    for k in range(warmup + ticks):
+        position, _ = target(k * DT)
+        tip_error = float(np.linalg.norm(configuration.get_transform_frame_to_world("tip").translation - position))
+        begin = time.perf_counter()
+        goal.translation = position
+        tip_task.set_target(goal)
+        velocity = pink.solve_ik(configuration, tasks, DT, solver=solver)
+        configuration.integrate_inplace(velocity, DT)
+        elapsed = time.perf_counter() - begin
+        if k >= warmup:
+            samples.append(elapsed)
+            errors.append(tip_error)
+    return summarize(samples, errors, [math.inf])
+
+
+# ------------------------------------------------------------------------ output
+def print_table(rows: Sequence[Row], ticks: int, solver: str) -> None:
+    print(f"tick = step + integrate, {ticks} ticks; pink: solve_ik ({solver}) + integrate_inplace; [µs]; "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+    header = (f"{'joints':>6} {'obst':>5} {'method':>10} {'median':>9} {'p99':>9} "
+              f"{'pink med':>9} {'pink p99':>9} {'ours/pink':>9}")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r.joints:>6} {r.obstacles:>5} {r.method:>10} {r.median_us:>9.0f} {r.p99_us:>9.0f} "
+              f"{r.pink_median_us:>9.0f} {r.pink_p99_us:>9.0f} {r.ratio:>9.2f}")
+
+
+def plot(rows: Sequence[Row], obstacles: int, path: Path, ticks: int, solver: str) -> None:
+    """Median tick [µs] against joints, log-log: ours per method at ``obstacles``, and pink."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as error:
+        raise SystemExit(f"--plot needs matplotlib ({error}): pip install matplotlib") from error
+    chosen = [r for r in rows if r.obstacles == obstacles]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for method in dict.fromkeys(r.method for r in chosen):
+        mine = sorted((r for r in chosen if r.method == method), key=lambda r: r.joints)
+        line, = ax.plot([r.joints for r in mine], [r.median_us for r in mine], "o-",
+                        label=f"hyperik_pin {method} ({obstacles} obstacles)")
+        ax.plot([r.joints for r in mine], [r.p99_us for r in mine], ":", color=line.get_color(), alpha=0.6)
+    pink_rows = sorted({r.joints: r for r in rows}.values(), key=lambda r: r.joints)
+    line, = ax.plot([r.joints for r in pink_rows], [r.pink_median_us for r in pink_rows], "s--", color="black",
+                    label=f"pink solve_ik ({solver}, no obstacles)")
+    ax.plot([r.joints for r in pink_rows], [r.pink_p99_us for r in pink_rows], ":", color="black", alpha=0.6)
+    ax.axhline(1000.0, color="grey", lw=0.8)
+    ax.annotate("1 kHz", xy=(0.99, 1000.0), xycoords=("axes fraction", "data"), xytext=(0, 2),
+                textcoords="offset points", ha="right", color="grey", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    joints = [r.joints for r in pink_rows]
+    ax.set_xticks(joints, [str(j) for j in joints])
+    ax.set_xticks([], minor=True)
+    ax.set_xlabel("joints")
+    ax.set_ylabel("tick time [µs] (median; dotted: p99)")
+    ax.set_title(f"Control tick, planar snake, {ticks} ticks of a moving target")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--joints", type=int, nargs="+", default=list(DEFAULT_JOINTS))
+    parser.add_argument("--obstacles", type=int, nargs="+", default=list(DEFAULT_OBSTACLES))
+    parser.add_argument("--methods", nargs="+", default=["exact", "hqp"], choices=METHODS)
+    parser.add_argument("--ticks", type=int, default=300, help="timed ticks per configuration (default 300)")
+    parser.add_argument("--warmup", type=int, default=30, help="untimed ticks before them (default 30)")
+    parser.add_argument("--pink-solver", default="daqp", choices=("daqp", "proxqp"))
+    parser.add_argument("--qp-backend", help="backend of our hqp (default: ControllerSettings' default)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the obstacle placement")
+    parser.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    parser.add_argument("--plot", type=Path, help="write a log-scale plot of tick time against joints")
+    parser.add_argument("--plot-obstacles", type=int, default=20,
+                        help="obstacle count of our curves in the plot (default 20)")
+    args = parser.parse_args(argv)
+    if args.ticks < 1 or args.warmup < 0:
+        parser.error("--ticks must be >= 1 and --warmup >= 0")
+    if min(args.joints) < 2:
+        parser.error("--joints: every snake needs at least 2 joints")
+    if min(args.obstacles) < 1:
+        parser.error("--obstacles: every count must be >= 1")
+    if args.plot is not None and args.plot_obstacles not in args.obstacles:
+        parser.error(f"--plot-obstacles {args.plot_obstacles} is not among --obstacles {args.obstacles}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    rows: list[Row] = []
+    total = len(args.joints) * (1 + len(args.obstacles) * len(args.methods))
+    done = 0
+    clock = time.perf_counter()
+
+    def progress(text: str) -> None:
+        nonlocal done
+        done += 1
+        print(f"[{done}/{total} {time.perf_counter() - clock:6.1f} s] {text}", file=sys.stderr, flush=True)
+
+    for joints in args.joints:
+        bench = make_robot(joints)
+        kin = hk.Kinematics(bench.robot)
+        kin.update(bench.q_nominal)
+        target = circle_target(kin.tip_position.copy())
+        pink_timing = time_pink(bench, target, args.ticks, args.warmup, args.pink_solver)
+        progress(f"N={joints:3d} pink/{args.pink_solver}: median {pink_timing.median_us:.0f} µs, "
+                 f"p99 {pink_timing.p99_us:.0f} µs, tip error max {pink_timing.ee_error_max_m * 1e3:.2f} mm")
+        for count in args.obstacles:
+            obstacles = scatter_obstacles(count, kin.segment_start, kin.segment_end,
+                                          seed=args.seed + 1000 * joints + count)
+            for method in args.methods:
+                ours = time_ours(bench, obstacles, method, target, args.ticks, args.warmup, args.qp_backend)
+                rows.append(Row(joints, count, method, ours.median_us, ours.p99_us, pink_timing.median_us,
+                                ours.median_us / pink_timing.median_us, pink_timing.p99_us))
+                progress(f"N={joints:3d} O={count:3d} {method}: median {ours.median_us:.0f} µs, "
+                         f"p99 {ours.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
+                         f"{ours.ee_error_max_m * 1e3:.2f} mm, clearance min {ours.clearance_min_m * 1e3:.1f} mm")
+    if args.json:
+        print(json.dumps([asdict(r) for r in rows], indent=1))
+    else:
+        print_table(rows, args.ticks, args.pink_solver)
+    if args.plot is not None:
+        plot(rows, args.plot_obstacles, args.plot, args.ticks, args.pink_solver)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

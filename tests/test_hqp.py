@@ -1,0 +1,547 @@
+"""Tests of the ``hqp`` solver (hyperik_pin/solvers/hqp.py, qp_backends.py).
+
+The lexicographic optimum is checked against an independent reference written here: a
+level-by-level QP in the original variables (no null-space elimination), the higher
+levels' achievements imposed as explicit constraints, non-negative two-sided slacks
+(``hqp`` uses one signed slack per row), solved by a different backend. What is compared
+is what each level achieves (equality residual, inequality slack), which is unique, not
+``qdot``, which is not unique before the minimum-norm level.
+
+Hypothesis runs derandomized so that the suite is reproducible in CI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import qpsolvers
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hyperik_pin.solvers.hqp as hqp_module
+from hyperik_pin.exceptions import BackendNotInstalledError, SolverError, UnknownBackendError
+from hyperik_pin.solvers.hqp import HierarchicalQPSolver
+from hyperik_pin.solvers.qp_backends import (
+    QPSOLVERS_INSTALL_LINES,
+    QPResult,
+    known_backends,
+    make_backend,
+)
+from hyperik_pin.solvers.registry import get_solver
+from hyperik_pin.stack import EqualityRows, InequalityRows, Level, StackProblem
+
+FloatArray = np.ndarray
+
+PROPERTY = settings(max_examples=25, deadline=None, derandomize=True)
+
+
+@pytest.fixture(autouse=True)
+def _numpy_errors_are_failures():
+    with np.errstate(all="raise"):
+        yield
+
+
+# ----------------------------------------------------------------- problems
+
+
+def random_stack(seed: int, n: int, *, conflicts: bool = True, push: float = 3.0,
+                 parallel: bool = True) -> StackProblem:
+    """Three levels mixing equality and inequality rows; bounds contain 0.
+
+    Some targets are large (``push``) so that lower levels want to go past the bounds;
+    with ``conflicts`` some inequality rows contradict higher rows or the bounds, exactly
+    opposite to a higher row if ``parallel`` (a degenerate vertex: both bind), else
+    opposite up to a perturbation.
+    """
+    rng = np.random.default_rng(seed)
+    lower = -rng.uniform(0.05, 1.0, n)
+    upper = rng.uniform(0.05, 1.0, n)
+    free = rng.random(n)
+    lower[free < 0.1] = -np.inf
+    upper[(free > 0.1) & (free < 0.15)] = np.inf
+    kinds = rng.choice(["eq", "in", "mixed"], size=3)
+    eq_budget = n - 2
+    higher_rows: list[FloatArray] = []
+    levels = []
+    for k, kind in enumerate(kinds):
+        m = min(int(rng.integers(1, 4)), eq_budget) if kind in ("eq", "mixed") else 0
+        eq_budget -= m
+        matrix = rng.standard_normal((m, n))
+        target = rng.standard_normal(m) * rng.choice([0.1, push])
+        p = int(rng.integers(1, 5)) if kind in ("in", "mixed") else 0
+        c = rng.standard_normal((p, n))
+        centre = rng.standard_normal(p) * rng.choice([0.2, push])
+        width = rng.uniform(0.0, 0.5, p)
+        side = rng.integers(0, 3, p)
+        low = np.where(side == 1, -np.inf, centre - width)
+        high = np.where(side == 0, np.inf, centre + width)
+        if conflicts and p and higher_rows and rng.random() < 0.6:
+            # Contradict a higher row: it is pushed one way, this one the other way.
+            c[0] = -higher_rows[int(rng.integers(len(higher_rows)))]
+            if not parallel:
+                c[0] += 0.3 * rng.standard_normal(n)
+            low[0], high[0] = 0.5, np.inf
+        higher_rows.extend(list(matrix) + list(c))
+        levels.append(Level(f"level{k}", EqualityRows(matrix, target, np.ones(m)),
+                            InequalityRows(c, low, high)))
+    return StackProblem(lower, upper, tuple(levels))
+
+
+def violation(values: FloatArray, low: FloatArray, high: FloatArray) -> FloatArray:
+    return np.maximum(np.maximum(low - values, values - high), 0.0)
+
+
+@dataclass(frozen=True)
+class Achieved:
+    residual: FloatArray  # A q - b, (m,)
+    slack: FloatArray  # violation of the level's inequality rows, (p,)
+
+
+def achieved(problem: StackProblem, qdot: FloatArray) -> list[Achieved]:
+    out = []
+    for level in problem.levels:
+        eq, ineq = level.equalities, level.inequalities
+        keep = eq.activation > 0
+        out.append(Achieved(eq.matrix[keep] @ qdot - eq.target[keep],
+                            violation(ineq.matrix @ qdot, ineq.lower, ineq.upper)))
+    return out
+
+
+MARGIN = 1e-9
+
+
+def reference_qp(backend: str, hess: FloatArray, grad: FloatArray, g_mat: FloatArray,
+                 h_vec: FloatArray, lb: FloatArray, ub: FloatArray,
+                 margin: float) -> FloatArray | None:
+    """min ½xᵀPx + qᵀx s.t. G x <= h, lb <= x <= ub, by ``backend``; None if it fails.
+
+    ``daqp`` goes through qpsolvers. ``proxqp`` calls proxsuite directly: through
+    qpsolvers its primal-infeasibility threshold cannot be set, and the default reports
+    false infeasibility on the degenerate vertices these stacks produce.
+    """
+    if backend == "daqp":
+        problem = qpsolvers.Problem(hess, grad, g_mat if g_mat.shape[0] else None,
+                                    h_vec if h_vec.shape[0] else None, None, None, lb, ub)
+        solution = qpsolvers.solve_problem(problem, solver="daqp", primal_tol=1e-10)
+        return solution.x if solution.found else None
+    from proxsuite import proxqp
+
+    nvar = grad.shape[0]
+    c_mat = np.vstack((g_mat, np.eye(nvar)))
+    low = np.concatenate((np.full(h_vec.shape, -np.inf), lb))
+    high = np.concatenate((h_vec, ub))
+    qp = proxqp.dense.QP(nvar, 0, c_mat.shape[0])
+    qp.settings.eps_abs = 1e-11
+    qp.settings.eps_rel = 0.0
+    qp.settings.eps_primal_inf = 0.0
+    qp.settings.eps_dual_inf = 0.0
+    qp.settings.check_duality_gap = True
+    qp.settings.eps_duality_gap_abs = 1e-11
+    qp.settings.eps_duality_gap_rel = 0.0
+    qp.settings.max_iter = 1500
+    qp.settings.max_iter_in = 50
+    qp.init(hess, grad, None, None, c_mat, low, high)
+    qp.solve()
+    info = qp.results.info
+    solved = info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
+    # On a (nearly) point-like feasible set ProxQP can stall just short of eps_abs: accept
+    # a point feasible to the margin whose duality gap certifies its objective to 1e-7
+    # relative (the compared norms then agree to ~1e-8).
+    stalled = (info.status == proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
+               and info.pri_res <= margin and info.dua_res <= 1e-9
+               and abs(info.duality_gap) <= 1e-7 * max(1.0, abs(info.objValue)))
+    return np.array(qp.results.x) if solved or stalled else None
+
+
+@dataclass
+class ReferenceLog:
+    fallbacks: int = 0
+    levels: int = 0
+
+
+def reference_levels(problem: StackProblem, backends: tuple[str, ...],
+                     log: ReferenceLog | None = None) -> list[tuple[float, float]]:
+    """(equality residual, slack norm) of each level by a plain level-by-level solve.
+
+    Level k: variables (q, w), w >= 0, in the original coordinates;
+    min ||A q - b||^2 + ||w||^2 s.t. lower <= q <= upper, l - w <= C q <= u + w, and for
+    every j < k: A_j q = A_j q*_j, l_j - v_j <= C_j q <= u_j + v_j (v_j: achieved slack).
+    Every constraint is widened by ``MARGIN`` so that the reference's own inexact q*_j
+    (backend accuracy ~1e-10) stays feasible for the levels below. The first backend
+    that solves a level is used (an active-set method may report false infeasibility at
+    a degenerate vertex, and ProxQP may stall there); if none does, the level is solved
+    again with a 10x, then a 100x margin. ``log`` counts how often either had to step in.
+    """
+    n = problem.nv
+    fixed_eq: list[tuple[FloatArray, FloatArray]] = []
+    fixed_in: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+    results = []
+    for level in problem.levels:
+        keep = level.equalities.activation > 0
+        a, b = level.equalities.matrix[keep], level.equalities.target[keep]
+        c, lo, up = level.inequalities.matrix, level.inequalities.lower, level.inequalities.upper
+        m, p = a.shape[0], c.shape[0]
+        nvar = n + p
+        hess = np.zeros((nvar, nvar))
+        hess[:n, :n] = 2 * a.T @ a
+        hess[n:, n:] = 2 * np.eye(p)
+        grad = np.zeros(nvar)
+        grad[:n] = -2 * a.T @ b
+        x = None
+        attempts = [(margin, backend) for margin in (MARGIN, 10 * MARGIN, 100 * MARGIN)
+                    for backend in backends]
+        for i, (margin, backend) in enumerate(attempts):
+            g_rows, h_rows = [np.zeros((0, nvar))], [np.zeros(0)]
+            widened = [(aj, vj - margin, vj + margin) for aj, vj in fixed_eq]
+            widened += [(cj, lj - margin, uj + margin) for cj, lj, uj in fixed_in]
+            for cj, lj, uj in [*widened, (c, lo, up)]:
+                own = cj is c
+                for sign, bound in ((1.0, uj), (-1.0, -lj)):
+                    finite = np.isfinite(bound)
+                    block = np.zeros((int(finite.sum()), nvar))
+                    block[:, :n] = sign * cj[finite]
+                    if own:
+                        block[:, n:] = -np.eye(p)[finite]
+                    g_rows.append(block)
+                    h_rows.append(bound[finite])
+            g_mat, h_vec = np.vstack(g_rows), np.concatenate(h_rows)
+            lb = np.concatenate((problem.lower - margin, np.zeros(p)))
+            ub = np.concatenate((problem.upper + margin, np.full(p, np.inf)))
+            x = reference_qp(backend, hess, grad, g_mat, h_vec, lb, ub, margin)
+            if x is not None:
+                if log is not None:
+                    log.levels += 1
+                    log.fallbacks += int(i > 0)
+                break
+        assert x is not None, f"no reference backend of {backends} solved level {level.name}"
+        q = x[:n]
+        slack = violation(c @ q, lo, up)
+        results.append((float(np.linalg.norm(a @ q - b)), float(np.linalg.norm(slack))))
+        if m:
+            fixed_eq.append((a, a @ q))
+        if p:
+            fixed_in.append((c, lo - slack, up + slack))
+    return results
+
+
+def assert_lexicographic(problem: StackProblem, solver: HierarchicalQPSolver,
+                         reference_backends: tuple[str, ...]) -> None:
+    solution = solver.solve(problem)
+    reference = reference_levels(problem, reference_backends)
+    for level, got, (ref_eq, ref_slack) in zip(problem.levels, achieved(problem, solution.qdot),
+                                               reference, strict=True):
+        eq_norm, slack_norm = np.linalg.norm(got.residual), np.linalg.norm(got.slack)
+        assert eq_norm == pytest.approx(ref_eq, abs=2e-6, rel=2e-6), level.name
+        assert slack_norm == pytest.approx(ref_slack, abs=2e-6, rel=2e-6), level.name
+        report = solution.level(level.name)
+        assert report.residual == pytest.approx(np.hypot(eq_norm, slack_norm), abs=1e-12)
+        assert report.status != "failed"
+
+
+# ------------------------------------------------------------- optimality
+
+LEXICOGRAPHIC_SEEDS = range(40)
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+@pytest.mark.parametrize("seed", LEXICOGRAPHIC_SEEDS)
+def test_lexicographic_optimum_matches_daqp_reference(seed: int, parallel: bool) -> None:
+    """proxsuite under test; reference by daqp (proxqp only where daqp reports failure)."""
+    n = 5 + seed % 36
+    assert_lexicographic(random_stack(seed, n, parallel=parallel), HierarchicalQPSolver(),
+                         ("daqp", "proxqp"))
+
+
+@pytest.mark.parametrize("backends", [("daqp", "proxqp"), ("proxqp", "daqp")])
+def test_reference_rarely_needs_its_fallback(backends: tuple[str, str]) -> None:
+    log = ReferenceLog()
+    for seed in LEXICOGRAPHIC_SEEDS:
+        for parallel in (True, False):
+            reference_levels(random_stack(seed, 5 + seed % 36, parallel=parallel), backends, log)
+    assert log.levels == 3 * 2 * len(LEXICOGRAPHIC_SEEDS)
+    assert log.fallbacks <= 0.05 * log.levels
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+@pytest.mark.parametrize("seed", LEXICOGRAPHIC_SEEDS)
+def test_daqp_backend_matches_proxqp_reference(seed: int, parallel: bool) -> None:
+    """daqp under test; reference by ProxQP (daqp only where ProxQP stalls)."""
+    n = 5 + seed % 36
+    assert_lexicographic(random_stack(seed, n, parallel=parallel),
+                         HierarchicalQPSolver(backend="daqp"), ("proxqp", "daqp"))
+
+
+def test_random_stacks_exercise_conflicts() -> None:
+    """The random stacks do contain infeasible and degraded levels and binding bounds."""
+    statuses: set[str] = set()
+    saturated = 0
+    for seed in range(40):
+        solution = HierarchicalQPSolver().solve(random_stack(seed, 5 + seed % 36))
+        statuses.update(r.status for r in solution.levels[1:])
+        saturated += int(solution.saturated.sum())
+    assert {"ok", "infeasible", "degraded"} <= statuses
+    assert saturated > 0
+
+
+def recursive_min_norm(levels: list[tuple[FloatArray, FloatArray]], n: int) -> FloatArray:
+    """qdot_k = qdot_{k-1} + pinv(A_k N_{k-1})(b_k - A_k qdot_{k-1}), N_k likewise."""
+    qdot = np.zeros(n)
+    null = np.eye(n)
+    for a, b in levels:
+        projected_pinv = np.linalg.pinv(a @ null)
+        qdot = qdot + projected_pinv @ (b - a @ qdot)
+        null = null - projected_pinv @ a @ null
+    return qdot
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(5, 40), bounded=st.booleans())
+@PROPERTY
+def test_equality_stack_equals_recursive_pinv(seed: int, n: int, bounded: bool) -> None:
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(1, max(2, n // 3), size=3)  # sum(sizes) < n: no conflict
+    mats = [(rng.standard_normal((int(m), n)), rng.standard_normal(int(m))) for m in sizes]
+    expected = recursive_min_norm(mats, n)
+    limit = 10.0 * (1.0 + np.abs(expected).max())  # far from binding
+    bound = np.full(n, limit) if bounded else np.full(n, np.inf)
+    levels = tuple(Level.from_equalities(f"l{k}", a, b) for k, (a, b) in enumerate(mats))
+    solution = HierarchicalQPSolver().solve(StackProblem(-bound, bound, levels))
+    np.testing.assert_allclose(solution.qdot, expected, rtol=1e-6,
+                               atol=1e-6 * np.abs(expected).max())
+    assert all(r.iterations == 0 for r in solution.levels)  # closed form, no QP
+    assert not solution.saturated.any()
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(5, 40))
+@PROPERTY
+def test_lower_levels_never_change_higher_achievements(seed: int, n: int) -> None:
+    problem = random_stack(seed, n)
+    full = achieved(problem, HierarchicalQPSolver().solve(problem).qdot)
+    for keep in (1, 2):
+        truncated = StackProblem(problem.lower, problem.upper, problem.levels[:keep])
+        partial = achieved(truncated, HierarchicalQPSolver().solve(truncated).qdot)
+        for got, ref in zip(full[:keep], partial, strict=True):
+            np.testing.assert_allclose(got.residual, ref.residual, atol=1e-7)
+            np.testing.assert_allclose(got.slack, ref.slack, atol=1e-7)
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(5, 40), push=st.sampled_from([1.0, 30.0]),
+       backend=st.sampled_from(["proxsuite", "daqp"]))
+@PROPERTY
+def test_hard_bounds_always_hold(seed: int, n: int, push: float, backend: str) -> None:
+    problem = random_stack(seed, n, push=push)
+    solution = HierarchicalQPSolver(backend=backend).solve(problem)
+    assert np.all(solution.qdot >= problem.lower - 1e-9)
+    assert np.all(solution.qdot <= problem.upper + 1e-9)
+    assert solution.levels[0].name == "joint_limits"
+    assert solution.levels[0].status == "ok"
+    assert solution.levels[0].active == int(solution.saturated.sum())
+    assert all(r.status != "failed" for r in solution.levels)
+
+
+# ------------------------------------------------------------ infeasibility
+
+
+def test_inequality_infeasible_given_bounds_reports_slack() -> None:
+    n = 8
+    c = np.linspace(0.5, 1.5, n)[None, :] * np.where(np.arange(n) % 2, 1.0, -1.0)
+    bound = np.full(n, 0.1)
+    pose = Level.from_equalities("pose", np.eye(2, n), np.array([1.0, 1.0]))
+    problem = StackProblem(-bound, bound, (
+        Level.from_inequalities("obstacles", c, np.array([10.0]), np.array([np.inf])), pose))
+    solution = HierarchicalQPSolver().solve(problem)
+    report = solution.level("obstacles")
+    best = 0.1 * np.abs(c).sum()  # max of c.q over the box
+    assert report.status == "infeasible"
+    assert report.residual == pytest.approx(10.0 - best, abs=1e-8)
+    np.testing.assert_allclose(solution.qdot, 0.1 * np.sign(c[0]), atol=1e-8)
+    assert solution.saturated.all()
+    assert solution.level("joint_limits").active == n
+    assert solution.level("pose").status == "degraded"  # nothing left for it
+
+
+def test_inequality_infeasible_given_higher_level_keeps_it() -> None:
+    n = 6
+    bound = np.ones(n)
+    first = Level.from_equalities("first", np.eye(1, n), np.array([0.5]))
+    second = Level.from_inequalities("second", np.eye(1, n), np.array([-np.inf]), np.array([0.2]))
+    third = Level.from_equalities("third", np.ones((1, n)), np.array([2.0]))
+    solver = HierarchicalQPSolver()
+    solution = solver.solve(StackProblem(-bound, bound, (first, second, third)))
+    assert solution.level("first").status == "ok"
+    assert solution.level("first").residual < 1e-12
+    assert solution.level("second").status == "infeasible"
+    assert solution.level("second").residual == pytest.approx(0.3, abs=1e-9)
+    assert solution.level("third").status == "ok"
+    assert solution.qdot[0] == pytest.approx(0.5, abs=1e-12)
+    alone = solver.solve(StackProblem(-bound, bound, (first,)))
+    assert alone.qdot[0] == pytest.approx(0.5, abs=1e-12)
+
+
+def test_inconsistent_bounds_are_reported() -> None:
+    lower, upper = np.array([-1.0, 0.4]), np.array([1.0, 0.2])
+    pose = Level.from_equalities("pose", np.eye(2), np.array([0.5, 0.5]))
+    solution = HierarchicalQPSolver().solve(StackProblem(lower, upper, (pose,)))
+    report = solution.level("joint_limits")
+    assert report.status == "infeasible"
+    assert report.residual == pytest.approx(0.1)
+    assert solution.qdot[1] == pytest.approx(0.3)
+
+
+def test_empty_levels_and_dropped_rows() -> None:
+    n = 4
+    matrix = np.eye(2, n)
+    level = Level("pose", EqualityRows(matrix, np.array([0.3, 9.0]), np.array([1.0, 0.0])),
+                  InequalityRows(np.ones((1, n)), np.array([-np.inf]), np.array([np.inf])))
+    problem = StackProblem(-np.ones(n), np.ones(n), (Level.from_equalities(
+        "nothing", np.zeros((0, n)), np.zeros(0)), level))
+    solution = HierarchicalQPSolver().solve(problem)
+    assert solution.level("nothing").status == "empty"
+    pose = solution.level("pose")
+    assert (pose.status, pose.rows, pose.rank) == ("ok", 1, 1)
+    np.testing.assert_allclose(solution.qdot, [0.3, 0.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_invalid_input_raises_solver_error() -> None:
+    n = 3
+    bad_rows = Level.from_inequalities("obstacles", np.ones((1, n)), np.array([1.0]),
+                                       np.array([0.0]))
+    with pytest.raises(SolverError, match="lower"):
+        HierarchicalQPSolver().solve(StackProblem(-np.ones(n), np.ones(n), (bad_rows,)))
+    nan_rows = Level.from_equalities("pose", np.full((1, n), np.nan), np.zeros(1))
+    with pytest.raises(SolverError, match="non-finite"):
+        HierarchicalQPSolver().solve(StackProblem(-np.ones(n), np.ones(n), (nan_rows,)))
+    with pytest.raises(SolverError, match="tolerance"):
+        HierarchicalQPSolver(tolerance=0.0)
+
+
+# ------------------------------------------------------------- warm start
+
+
+def drifting_problem(t: float, base: dict[str, FloatArray]) -> StackProblem:
+    """Matrices = base + 0.01 sin(t) perturbation; obstacles need motion, pose saturates."""
+    s1, s2 = np.sin(t), np.sin(1.3 * t + 0.5)
+    obstacles = base["C"] + 0.01 * s1 * base["dC"]
+    need = 0.25 + 0.1 * s2 * np.ones(obstacles.shape[0])
+    pose = base["A"] + 0.01 * s2 * base["dA"]
+    target = base["b"] * (1.0 + 0.3 * s1)
+    return StackProblem(-base["bound"], base["bound"], (
+        Level.from_inequalities("obstacles", obstacles, need, np.full(need.shape, np.inf)),
+        Level.from_equalities("pose", pose, target)))
+
+
+def test_long_drifting_loop_warm_start_matches_cold() -> None:
+    rng = np.random.default_rng(7)
+    n = 13
+    base = {"C": rng.standard_normal((3, n)), "dC": rng.standard_normal((3, n)),
+            "A": rng.standard_normal((2, n)), "dA": rng.standard_normal((2, n)),
+            "b": 4.0 * rng.standard_normal(2), "bound": rng.uniform(0.3, 0.6, n)}
+    warm = HierarchicalQPSolver()
+    for tick in range(2000):
+        problem = drifting_problem(0.01 * tick, base)
+        solution = warm.solve(problem)
+        statuses = {r.name: r.status for r in solution.levels}
+        assert statuses["obstacles"] == "ok", (tick, solution.level("obstacles"))
+        assert statuses["pose"] in ("ok", "degraded"), (tick, solution.level("pose"))
+        if tick % 100 == 0:
+            cold = HierarchicalQPSolver().solve(problem)
+            np.testing.assert_allclose(solution.qdot, cold.qdot, atol=1e-6, rtol=0)
+            for a, b in zip(solution.levels, cold.levels, strict=True):
+                assert a.status == b.status
+                assert a.residual == pytest.approx(b.residual, abs=1e-7)
+    stats = warm.backend.statistics
+    assert stats.warm_starts > 0.9 * stats.solves  # the workspaces were reused
+    assert stats.failures == 0
+    assert stats.cold_retries == 0
+
+
+# ---------------------------------------------------------------- backends
+
+
+def test_unknown_backend_names_the_valid_ones() -> None:
+    with pytest.raises(UnknownBackendError, match="proxsuite") as info:
+        HierarchicalQPSolver(backend="no-such-qp")
+    assert "daqp" in str(info.value)
+    assert set(known_backends()) >= {"proxsuite", "daqp", "quadprog", "osqp"}
+
+
+def test_uninstalled_backend_gives_pip_line() -> None:
+    missing = [name for name in QPSOLVERS_INSTALL_LINES if name not in qpsolvers.available_solvers]
+    assert missing, "every qpsolvers backend is installed: nothing to test"
+    name = "quadprog" if "quadprog" in missing else missing[0]
+    with pytest.raises(BackendNotInstalledError, match="pip install") as info:
+        HierarchicalQPSolver(backend=name)
+    assert info.value.backend == name
+    assert QPSOLVERS_INSTALL_LINES[name] in str(info.value)
+
+
+def test_install_lines_cover_qpsolvers_examples() -> None:
+    assert QPSOLVERS_INSTALL_LINES["daqp"] == "pip install daqp"
+    assert QPSOLVERS_INSTALL_LINES["highs"] == "pip install highspy"
+    assert QPSOLVERS_INSTALL_LINES["proxqp"] == "pip install proxsuite"
+    assert QPSOLVERS_INSTALL_LINES["osqp"] == "pip install osqp"
+
+
+def test_installed_qpsolvers_backends_are_usable() -> None:
+    for name in qpsolvers.available_solvers:
+        if name in QPSOLVERS_INSTALL_LINES:
+            assert make_backend(name).name == name
+
+
+def _problem_needing_a_qp() -> StackProblem:
+    n = 5
+    first = Level.from_equalities("first", np.eye(1, n), np.array([0.5]))
+    second = Level.from_inequalities("second", np.ones((1, n)), np.array([1.5]),
+                                     np.array([np.inf]))
+    return StackProblem(-np.ones(n), np.ones(n), (first, second))
+
+
+def test_backend_exception_becomes_failed_level(monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(*args: object, **kwargs: object) -> object:
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", broken)
+    solver = HierarchicalQPSolver(backend="daqp")
+    solution = solver.solve(_problem_needing_a_qp())
+    assert solution.level("first").status == "ok"
+    assert solution.level("second").status == "failed"
+    assert solution.qdot[0] == pytest.approx(0.5)  # the level above is kept
+    with pytest.raises(SolverError, match="boom"):
+        HierarchicalQPSolver(backend="daqp", strict=True).solve(_problem_needing_a_qp())
+
+
+def test_proxsuite_failure_becomes_failed_level(monkeypatch: pytest.MonkeyPatch) -> None:
+    solver = HierarchicalQPSolver()
+
+    def failing(*args: object, **kwargs: object) -> QPResult:
+        return QPResult(np.zeros(0), False, 3, "forced failure")
+
+    monkeypatch.setattr(solver.backend, "solve", failing)
+    solution = solver.solve(_problem_needing_a_qp())
+    assert solution.level("second").status == "failed"
+    assert solution.qdot[0] == pytest.approx(0.5)
+
+
+def test_proxsuite_unknown_setting_is_refused() -> None:
+    with pytest.raises(SolverError, match="eps_abs"):
+        HierarchicalQPSolver(backend_options={"eps_absolute": 1e-9})
+
+
+def test_reset_forgets_workspaces() -> None:
+    solver = HierarchicalQPSolver()
+    problem = _problem_needing_a_qp()
+    first = solver.solve(problem).qdot
+    solver.reset()
+    assert solver.backend.statistics.solves == 0
+    np.testing.assert_allclose(solver.solve(problem).qdot, first, atol=1e-9)
+
+
+# ---------------------------------------------------------------- registry
+
+
+def test_registry_returns_hqp() -> None:
+    solver = get_solver("hqp", backend="daqp")
+    assert isinstance(solver, HierarchicalQPSolver)
+    assert solver.name == "hqp" == hqp_module.HierarchicalQPSolver.name
+    assert solver.backend.name == "daqp"
