@@ -55,18 +55,22 @@ class RecursiveSolver(Solver):
         max_saturation_passes: Cap on re-solves per level for the joint-limit saturation.
         max_inequality_passes: Cap on re-solves per tick for inequality rows.
         inequality_tolerance: Violation of an inequality row that triggers its saturation.
+        infeasible_tolerance: Violation [m/s or rad/s] left after the passes above which the
+            level is reported ``infeasible`` (below it, ``degraded``: a damped row met
+            almost exactly).
     """
 
     variant: Literal["exact", "successive"] = "exact"
 
     def __init__(self, epsilon: float = 0.02, max_damping: float = 0.02,
                  max_saturation_passes: int = 64, max_inequality_passes: int = 8,
-                 inequality_tolerance: float = 1e-9) -> None:
+                 inequality_tolerance: float = 1e-9, infeasible_tolerance: float = 1e-3) -> None:
         self.epsilon = epsilon
         self.max_damping = max_damping
         self.max_saturation_passes = max_saturation_passes
         self.max_inequality_passes = max_inequality_passes
         self.inequality_tolerance = inequality_tolerance
+        self.infeasible_tolerance = infeasible_tolerance
 
     def _pinv(self, a: FloatArray):  # type: ignore[no-untyped-def]
         return damped_pinv(a, self.epsilon, self.max_damping)
@@ -147,9 +151,11 @@ class RecursiveSolver(Solver):
                 rate = ineq.matrix @ qdot
                 excess = np.maximum(0.0, np.maximum(ineq.lower - rate, rate - ineq.upper))
                 slack = float(np.linalg.norm(excess))
-                if slack > self.inequality_tolerance:
+                if slack > self.infeasible_tolerance:
                     status = "infeasible"
-                    residual = max(residual, slack)
+                elif slack > self.inequality_tolerance and status == "ok":
+                    status = "degraded"  # met up to the damping of a near-singular row
+                residual = max(residual, slack)
             rows_active = int(np.count_nonzero(eq.activation > 0)) + int(np.count_nonzero(active[k]))
             reports.append(LevelReport(level.name, eq.rows + ineq.rows, rows_active, rank, smin,
                                        damp, residual, status, passes, 0.0))
