@@ -261,15 +261,19 @@ def _unit_rows(v: FloatArray) -> FloatArray:
 
 
 def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
+    """coal placement of a capsule along [a, b] (its z axis) and the segment length."""
     import coal
 
     axis = b - a
-    length = float(np.linalg.norm(axis))
+    length = math.sqrt(float(axis @ axis))
     z = axis / length if length > 1e-12 else np.array([0.0, 0.0, 1.0])
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    # x = normalize(helper x z), y = z x x, written out (np.cross is slow on 3-vectors)
+    if abs(z[0]) < 0.9:  # helper (1, 0, 0)
+        x = np.array([0.0, -z[2], z[1]])
+    else:  # helper (0, 1, 0)
+        x = np.array([z[2], 0.0, -z[0]])
+    x /= math.sqrt(float(x @ x))
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
     return coal.Transform3s(np.column_stack([x, y, z]), 0.5 * (a + b)), length
 
 
