@@ -23,13 +23,12 @@ import contextlib
 import json
 import logging
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
+from .atomic import write_text_atomic
 from .exceptions import ConfigError, HyperIKError
 
 if TYPE_CHECKING:
@@ -76,17 +75,8 @@ def _positive_int(text: str) -> int:
 
 
 def _write_text_atomic(text: str, path: Path) -> None:
-    """Write ``text`` to a temporary file next to ``path``, then ``os.replace`` it."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0o600
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` to ``path`` atomically."""
+    write_text_atomic(text, path)
 
 
 def _json_ready(value: Any) -> Any:

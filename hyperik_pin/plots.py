@@ -11,15 +11,14 @@ matplotlib is an optional dependency (``pip install matplotlib`` or the ``viz`` 
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .atomic import atomic_open
 from .exceptions import HyperIKError
 from .simulation import RunResult
 
@@ -230,17 +229,9 @@ def plot_clearance(run: RunResult | Mapping[str, Any]) -> Figure:
 
 
 def _save_atomic(fig: Figure, path: Path) -> None:
-    """``fig.savefig`` to a temporary file next to ``path``, then ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=_DPI)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0o600
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """``fig.savefig`` as PNG to ``path`` atomically."""
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=_DPI)
 
 
 def save_thesis_plots(run: RunResult | Mapping[str, Any], out_dir: str | os.PathLike[str]) -> list[Path]:

@@ -15,16 +15,15 @@ matplotlib is an optional dependency (``pip install matplotlib`` or the ``viz`` 
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .atomic import atomic_open
 from .exceptions import HyperIKError
 from .kinematics import Kinematics
 from .obstacles import Obstacle
@@ -302,14 +301,6 @@ def save_snapshots(scenario: Scenario, run: RunResult | Mapping[str, Any],
     fig = plot_snapshots(scenario, run, **options)
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=_DPI)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0o600
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_open(target, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=_DPI)
     return target

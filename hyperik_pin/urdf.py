@@ -32,7 +32,6 @@ import math
 import numbers
 import os
 import re
-import tempfile
 import threading
 import xml.dom.minidom
 from collections.abc import Iterable, Mapping, Sequence
@@ -41,6 +40,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Literal, cast
 
+from hyperik_pin.atomic import write_text_atomic
 from hyperik_pin.exceptions import XacroError
 
 __all__ = [
@@ -346,18 +346,7 @@ def write_urdf(text: str, path: str | os.PathLike[str]) -> None:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temporary = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(text.encode("utf-8"))
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(temporary, 0o644)  # mkstemp creates 0o600
-        os.replace(temporary, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
+    write_text_atomic(text, target)
 
 
 def default_cache_dir() -> Path:

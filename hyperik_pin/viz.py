@@ -37,7 +37,6 @@ import math
 import os
 import re
 import subprocess
-import tempfile
 import time
 import warnings
 from collections.abc import Mapping
@@ -46,6 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from .atomic import write_text_atomic
 from .exceptions import HyperIKError
 from .kinematics import Kinematics
 from .obstacles import DistanceEngine, Obstacle, ObstacleState
@@ -743,16 +743,7 @@ def write_replay(scenario: Scenario, run: RunResult | Mapping[str, Any],
     replay = replay_html(scenario, run, fps=fps, critical_points=critical_points)
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(replay.html)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0o600
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(replay.html, target)
     return ReplayFile(target, target.stat().st_size, replay.frames, replay.fps)
 
 
