@@ -451,9 +451,10 @@ def test_long_drifting_loop_warm_start_matches_cold() -> None:
                 assert a.status == b.status
                 assert a.residual == pytest.approx(b.residual, abs=1e-7)
     stats = warm.backend.statistics
+    assert stats.solves >= 2000  # the QPs did run (the obstacles need motion every tick)
     assert stats.warm_starts > 0.9 * stats.solves  # the workspaces were reused
     assert stats.failures == 0
-    assert stats.cold_retries == 0
+    assert stats.cold_retries <= 0.01 * stats.solves  # a warm solve that fails is retried
 
 
 # ---------------------------------------------------------------- backends

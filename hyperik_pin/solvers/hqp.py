@@ -61,9 +61,11 @@ Numerics and speed:
   obstacles satisfied by the pose step) no QP runs at all;
 * otherwise a QP in :math:`(z, w)` is solved on a *working set* of the carried
   constraints: those the closed-form step violates and those that bound at this level
-  on the previous tick. The solution is checked against every carried constraint and the
-  violated ones are added until none is (a relaxation whose optimum is feasible is
-  optimal), so small QPs are solved instead of one row per joint;
+  on the previous tick (plus every joint bound when the Hessian is only semi-definite,
+  which keeps the set of optima bounded). The solution is checked against every carried
+  constraint and the violated ones are added until none is (a relaxation whose optimum
+  is feasible is optimal), so the minimum-norm QP, for one, has a few rows instead of
+  one per joint;
 * every carried constraint is relaxed to contain :math:`z = 0`
   (e.g. :math:`\min(\underline{q} - x, 0) \le Z z`): each QP is feasible by construction,
   and "stay where the levels above left you" is always an answer;

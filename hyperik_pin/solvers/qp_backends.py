@@ -15,10 +15,10 @@ Problems are addressed by *slot*: one slot per position in the cascade of ``hqp`
 a backend can keep one workspace per level and warm-start it from the previous tick.
 
 * ``proxsuite`` (default): :class:`ProxsuiteBackend`, one ``proxsuite.proxqp.dense.QP``
-  per slot, reused (``update`` + warm start from the previous tick's primal and dual
-  solution) while the sizes ``(n_var, n_eq, n_in)`` do not change, re-initialised when
-  they do. A warm solve that does not report success is retried cold, so a spurious
-  status of a warm start never reaches the caller.
+  per slot, reused (``update`` + warm start) while the sizes ``(n_var, n_eq, n_in)`` do
+  not change (rows are padded to a multiple of 8 so that a few more or fewer rows keep
+  the workspace), re-initialised when they do. A warm solve that does not report success
+  is retried cold, so a spurious status of a warm start never reaches the caller.
 * any name of ``qpsolvers.available_solvers`` (``daqp``, ``proxqp``, ``quadprog``,
   ``osqp``, ...): :class:`QpsolversBackend`, through ``qpsolvers.solve_problem``.
 
