@@ -301,19 +301,24 @@ class Controller:
                                 solution, elapsed, infeasible, statuses)
 
     def _clearance_infeasible(self, state: ObstacleState, qdot: FloatArray) -> bool:
-        """True when a pair below d_m still closes in after the solve.
+        """True when the obstacle level is not being kept after the solve.
 
-        Then the obstacle level is not being kept: the joint bounds forbid better, or the
-        solver does not enforce obstacles (the chapter-2 baselines). Every link within d_m
-        of an obstacle is checked, not only the critical one.
+        That is, for a link within d_i of an obstacle: it is below d_m and still closing
+        in, or the step is predicted to take it through the surface (d + ḋ dt < 0). Then
+        the joint bounds forbid better, or the method does not enforce obstacles (the
+        chapter-2 baselines). Every near link is checked, not only the critical one.
         """
         pairs = state.pairs
-        obs, links = np.nonzero(pairs.clearance < self.obstacle_task.critical_distance[:, None])
+        obs, links = np.nonzero(pairs.near)
         if obs.size == 0:
             return False
         jd = self.kinematics.reduced_jacobians(pairs.link_points[obs, links], links,
                                                pairs.normals[obs, links])
-        return bool(np.any(jd @ qdot < -1e-9))
+        rate = jd @ qdot
+        clearance = pairs.clearance[obs, links]
+        closing_below = (clearance < self.obstacle_task.critical_distance[obs]) & (rate < -1e-9)
+        through = clearance + rate * self.settings.dt < 0.0
+        return bool(np.any(closing_below | through))
 
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""

@@ -18,7 +18,9 @@ A world (:func:`random_world`):
   then dropped: the start is clear of every obstacle kept;
 * a constant target: reachable, unreachable, behind the base, inside an obstacle, at the
   start tip or at the base;
-* controller settings drawn around the defaults (dt, gains, velocity bound, options).
+* controller settings drawn around the defaults (dt, gains, velocity bound, options),
+  except ``hqp_obstacle_rows`` and ``obstacle_guard``, which keep the defaults the
+  clearance guarantee is claimed for (``per_link``, on).
 
 The rules (:func:`run_checked`), after every step of the closed loop
 ``q <- Controller.integrate(q, qdot)``:
@@ -31,7 +33,9 @@ The rules (:func:`run_checked`), after every step of the closed loop
   the clearance, not after (the tick that measures a penetration may well find the way
   out infeasible, but that does not excuse the step in). A penetration that continues an
   earlier one inherits its classification. An undeclared penetration of a start that was
-  clear is a broken guarantee.
+  clear is a broken guarantee. It is *unguarded* when every penetrating link was at least
+  d_i from the obstacle (or inside one of its entrance zones) on the tick before: no row
+  of the obstacle level could see it coming.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from typing import Literal
 import numpy as np
 
 from .controller import Controller, ControllerSettings
+from .exceptions import ConfigError
 from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, EntranceZone, Obstacle, ObstacleState
@@ -173,6 +178,11 @@ class CheckedRun:
         limit_violations, velocity_violations, nonfinite: Counts of (tick, joint) entries.
         penetrations_feasible: Ticks x obstacles penetrating without a declaration.
         penetrations_declared: Ticks x obstacles penetrating with a declaration.
+        penetrations_unguarded: The part of ``penetrations_feasible`` that came from pairs
+            without a row on the tick before (clearance >= d_i, or in an entrance zone).
+        pair_clearance: (T + 1, O, L) [m], every (obstacle, link) pair at each tick.
+        feasible_events: Each undeclared penetration that starts from a clear tick, as
+            (tick, obstacle index, unguarded).
         violations: The first few broken rules, for messages.
         level_status: (T + 1, L) status strings of the levels.
         rank_deficient: Ticks where some level reported rank < rows or ``degraded``.
@@ -188,6 +198,9 @@ class CheckedRun:
     nonfinite: int = 0
     penetrations_feasible: int = 0
     penetrations_declared: int = 0
+    penetrations_unguarded: int = 0
+    pair_clearance: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    feasible_events: list[tuple[int, int, bool]] = field(default_factory=list)
     violations: list[Violation] = field(default_factory=list)
     level_status: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype="<U10"))
     rank_deficient: int = 0
@@ -334,7 +347,8 @@ def random_obstacle(rng: np.random.Generator, recipe: str, name: str, kin: Kinem
         reach = float(np.linalg.norm(half_extents))
         return Obstacle(name, "repulsive_box", p + u * (reach + radius_link + gap), dm, di,
                         half_extents=half_extents, rotation=rot)
-    raise ValueError(f"unknown recipe {recipe!r}; valid: {', '.join(RANDOM_OBSTACLE_KINDS)}")
+    raise ConfigError("<python>", "recipe", f"unknown recipe {recipe!r}; valid: "
+                      f"{', '.join(RANDOM_OBSTACLE_KINDS)}")
 
 
 def _clearance(obstacle: Obstacle, robot: RobotModel, kin: Kinematics) -> float:
@@ -383,14 +397,16 @@ def _target(rng: np.random.Generator, kind: str, kin: Kinematics, robot: RobotMo
         return kin.tip_position.copy()
     if kind == "at_base":
         return np.zeros(3)
-    raise ValueError(f"unknown target kind {kind!r}; valid: {', '.join(TARGET_KINDS)}")
+    raise ConfigError("<python>", "target", f"unknown target kind {kind!r}; valid: "
+                      f"{', '.join(TARGET_KINDS)}")
 
 
 def random_world(parameters: WorldParameters, cache_dir: str | Path) -> RandomWorld:
     """Draw the world of ``parameters`` (deterministic); URDFs are cached in ``cache_dir``."""
     p = parameters
     if not 1 <= p.joints <= 200 or p.obstacles < 0 or p.target not in TARGET_KINDS:
-        raise ValueError(f"bad world parameters: {p}")
+        raise ConfigError("<python>", "WorldParameters", f"need 1 <= joints <= 200, "
+                          f"obstacles >= 0 and a target in {', '.join(TARGET_KINDS)}; got {p}")
     rng = np.random.default_rng(p.seed)
     spec = random_snake_spec(rng, p.joints, p.plane)
     robot = RobotModel.from_urdf(snake_urdf_path(spec, cache_dir=cache_dir))
@@ -429,6 +445,7 @@ def run_checked(world: RandomWorld, method: str, steps: int, *,
     q_rec = np.zeros((steps + 1, n))
     qdot_rec = np.zeros((steps + 1, n))
     clearance = np.zeros((steps + 1, n_obs))
+    pair_clearance = np.zeros((steps + 1, n_obs, robot.segments.count))
     declared = np.zeros(steps + 1, dtype=bool)
     statuses: list[list[str]] = []
     rank_deficient = 0
@@ -437,6 +454,8 @@ def run_checked(world: RandomWorld, method: str, steps: int, *,
     for k in range(steps + 1):
         qdot, report = controller.step(q, k * dt)
         q_rec[k], qdot_rec[k], clearance[k] = q, qdot, report.clearance
+        if controller.last_state is not None and n_obs:
+            pair_clearance[k] = controller.last_state.pairs.clearance
         declared[k] = (report.clearance_infeasible
                        or report.level_status.get("obstacles") == "infeasible")
         statuses.append([report.level_status.get(r.name, r.status)
@@ -447,7 +466,7 @@ def run_checked(world: RandomWorld, method: str, steps: int, *,
         if k < steps:
             q = controller.integrate(q, qdot)
     run = CheckedRun(method, q_rec, qdot_rec, clearance, declared,
-                     level_status=np.array(statuses, dtype="<U10"),
+                     pair_clearance=pair_clearance, level_status=np.array(statuses, dtype="<U10"),
                      rank_deficient=rank_deficient)
     _apply_rules(run, world, max_violations)
     return run
@@ -477,17 +496,27 @@ def _apply_rules(run: CheckedRun, world: RandomWorld, max_violations: int) -> No
         note(int(k), "velocity", f"|qdot[{j}]|={abs(run.qdot[k, j])!r} > {vmax!r}")
     # Penetrations, classified (see the module docstring).
     inside = run.clearance < -PENETRATION_TOLERANCE
-    state = np.zeros(len(world.obstacles), dtype=np.int8)  # 0 clear, 1 declared, 2 not declared
+    influence = np.array([o.influence_distance for o in world.obstacles])
+    # 0 clear, 1 declared, 2 not declared, 3 not declared and unguarded
+    state = np.zeros(len(world.obstacles), dtype=np.int8)
     for k in range(1, inside.shape[0]):
         for o in np.flatnonzero(inside[k]):
             if state[o] == 0:
-                state[o] = 1 if run.declared[k - 1] else 2
-                if state[o] == 2:
+                if run.declared[k - 1]:
+                    state[o] = 1
+                else:
+                    links = np.flatnonzero(run.pair_clearance[k, o] < -PENETRATION_TOLERANCE)
+                    before = run.pair_clearance[k - 1, o, links]
+                    state[o] = 3 if links.size and np.all(before >= influence[o]) else 2
+                    run.feasible_events.append((k, int(o), bool(state[o] == 3)))
                     note(k, "clearance", f"obstacle {world.obstacles[o].name!r} "
                          f"({world.obstacle_recipes[o]}): clearance {run.clearance[k, o]:.3g} m "
-                         f"after {run.clearance[k - 1, o]:.3g} m, not declared infeasible")
+                         f"after {run.clearance[k - 1, o]:.3g} m (d_i {influence[o]:.3g} m; "
+                         f"links {(links + 1).tolist()} were at {before.round(4).tolist()} m), "
+                         "not declared infeasible")
             if state[o] == 1:
                 run.penetrations_declared += 1
             else:
                 run.penetrations_feasible += 1
+                run.penetrations_unguarded += int(state[o] == 3)
         state[~inside[k]] = 0

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from pathlib import Path
+import os
 
-import numpy as np
-import pytest
+# One BLAS thread: small LAPACK calls are several times slower threaded on 2 shared cores,
+# and threaded reductions can change the last bits between identical runs.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from hyperik_pin import RobotModel
-from hyperik_pin.urdf import SnakeSpec, snake_urdf_path
+from collections.abc import Callable, Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from hyperik_pin import RobotModel  # noqa: E402
+from hyperik_pin.urdf import SnakeSpec, snake_urdf_path  # noqa: E402
 
 #: make_random_snake(rng, plane, joints=None) -> RobotModel
 RandomSnake = Callable[..., RobotModel]

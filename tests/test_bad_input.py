@@ -292,9 +292,9 @@ def test_non_finite_values_in_the_python_api() -> None:
         hk.Obstacle("a", "half_space", np.zeros(3), 0.05, 0.1, normal=np.array([0, math.inf, 1]))
     with pytest.raises(ObstacleError, match="entrance zone center"):
         hk.EntranceZone(np.array([0, 0, math.inf]), 1.0)
-    with pytest.raises(ConfigError, match="controller.pose_gain"):
+    with pytest.raises(ConfigError, match=r"controller\.pose_gain"):
         hk.ControllerSettings(pose_gain=math.nan)
-    with pytest.raises(ConfigError, match="controller.dt"):
+    with pytest.raises(ConfigError, match=r"controller\.dt"):
         hk.ControllerSettings(dt=math.inf)
     with pytest.raises(XacroError, match=r"link_lengths\[1\]"):
         hk.SnakeSpec(joints=2, link_lengths=(0.5, math.nan), limits=(None, None))
@@ -439,7 +439,7 @@ def test_penetrating_start_in_the_python_api(snake5: hk.RobotModel) -> None:
     sphere = hk.Obstacle("blob", "repulsive_sphere", np.array([0.25, 0.0, 0.0]), 0.05, 0.1,
                          radius=0.1)
     controller = hk.Controller(snake5, (sphere,), _constant([1.0, 0.0, 1.0]))
-    with pytest.raises(StartStateError, match="penetrates obstacle 'blob'.*link 1") as info:
+    with pytest.raises(StartStateError, match=r"penetrates obstacle 'blob'.*link 1") as info:
         controller.check_start(np.zeros(5))
     assert "allow_penetration" in str(info.value)
     state = controller.check_start(np.zeros(5), allow_penetration=True)
@@ -641,7 +641,7 @@ def test_unknown_qp_backend_in_the_python_api(snake5: hk.RobotModel) -> None:
 def test_unknown_qp_backend_is_refused_before_the_run(tmp_path: Path) -> None:
     """A scenario whose hqp backend does not exist is refused before a tick is computed."""
     path = _edited(tmp_path, _set("controller", method="hqp", qp_backend="nope"))
-    with pytest.raises(HyperIKError, match="'nope'.*proxsuite"):
+    with pytest.raises(HyperIKError, match=r"'nope'.*proxsuite"):
         hk.run_scenario(hk.load_scenario(path), max_steps=1)
 
 

@@ -235,14 +235,14 @@ def test_two_obstacles_with_the_same_centre(planar: hk.RobotModel, method: str) 
 def test_critical_point_exactly_at_a_joint(planar: hk.RobotModel, method: str) -> None:
     """Above joint 3 of the stretched snake: links 2 and 3 share the critical point."""
     joint3 = np.array([2 * LINK, 0.0, 0.0])
-    sphere = _sphere("above_joint_3", joint3 + [0.0, 0.0, 0.35], 0.2)
+    sphere = _sphere("above_joint_3", joint3 + np.array([0.0, 0.0, 0.35]), 0.2)
     ticks = _run(planar, (sphere,), (1.0, 0.0, 0.6), np.zeros(5), method, steps=40)
     first = ticks.first
     link = int(first.critical_link[0])
     assert link in (1, 2)
     controller = hk.Controller(planar, (sphere,), _constant((1.0, 0.0, 0.6)), method)
     state = controller.check_start(np.zeros(5))
-    np.testing.assert_allclose(state.link_point[0], joint3 + [0, 0, planar.segments.radius[link]],
+    np.testing.assert_allclose(state.link_point[0], joint3 + np.array([0, 0, planar.segments.radius[link]]),
                                atol=1e-9)
     pairs = state.pairs
     np.testing.assert_allclose(pairs.clearance[0, 1], pairs.clearance[0, 2], atol=1e-12)

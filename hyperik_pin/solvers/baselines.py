@@ -7,8 +7,8 @@ r"""Chapter-2 baselines, for comparison: one main task (the stack's last level, 
   :math:`\gamma = \langle \dot x, JJ^T\dot x\rangle / \|JJ^T\dot x\|^2`.
 
 They know no priorities and no obstacles; the joint bounds are applied as a final clip
-(the limit guarantee holds for every solver). Obstacle levels are reported ``degraded``
-when they had active rows.
+(the limit guarantee holds for every solver). A level they do not enforce (the obstacles)
+is reported ``infeasible`` whenever it has rows: they make no clearance promise.
 """
 
 from __future__ import annotations
@@ -53,10 +53,14 @@ class _Baseline(Solver):
             b = eq.activation * eq.target
             residual = float(np.linalg.norm(a @ clipped - b)) if eq.rows else 0.0
             mine = level is main
+            status = level_status(residual, float(np.linalg.norm(b)), eq.rows)
+            if not mine and eq.rows + level.inequalities.rows:
+                status = "infeasible"  # a level the baseline does not enforce: no promise
             reports.append(LevelReport(
-                level.name, eq.rows, int(np.count_nonzero(eq.activation > 0)),
+                level.name, eq.rows + level.inequalities.rows,
+                int(np.count_nonzero(eq.activation > 0)),
                 rank if mine else 0, smin if mine else 0.0, damp if mine else 0.0, residual,
-                level_status(residual, float(np.linalg.norm(b)), eq.rows)))
+                status))
         return Solution(clipped, tuple(reports), saturated)
 
 

@@ -1,0 +1,278 @@
+"""Property tests of the guarantees over random robots and worlds (hypothesis; issue 6).
+
+Worlds come from :mod:`hyperik_pin.testing` (the generator the fuzz campaign uses too):
+planar and 3D snakes of 3-40 joints with random link lengths and limits (some joints
+unlimited), 0-30 obstacles of every kind (repulsive and attractive spheres, half-spaces,
+capsules, boxes, shells with an entrance zone, zoned spheres, spheres on excluded links),
+a start inside the limits and clear of every obstacle, and a constant target that is
+reachable, unreachable, behind the base, inside an obstacle, at the tip or at the base.
+
+After every step of a short run, for every solver of ``available_solvers()``:
+
+* each limited joint is inside its limits, exactly; q and q̇ are finite;
+  ``|q̇| <= max_joint_velocity + 1e-9``;
+* the solvers that enforce obstacles (``exact``, ``successive``, ``hqp``) keep every
+  clearance ``>= -1e-9`` unless the tick that computed the step declared the obstacle
+  level infeasible; the baselines (``pinv``, ``dls``, ``transpose``) ignore obstacles by
+  design, and must declare every penetration they cause;
+* identical inputs give bit-identical runs.
+
+Profiles: ``ci`` (the default: derandomized, a minute or two on two cores) and ``long``
+(``HYPOTHESIS_PROFILE=long``: many more examples, random, with shrinking). The profile is
+applied to this module's tests only (``settings(parent=...)``), not loaded globally, so
+that the other modules keep their own settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, Phase, example, given, settings
+from hypothesis import strategies as st
+
+import hyperik_pin as hk
+from hyperik_pin.testing import (
+    TARGET_KINDS,
+    CheckedRun,
+    RandomWorld,
+    WorldParameters,
+    random_world,
+    run_checked,
+)
+from hyperik_pin.urdf import SnakeSpec, snake_urdf_path
+
+settings.register_profile(
+    "ci", max_examples=8, deadline=None, derandomize=True, database=None, print_blob=True,
+    phases=(Phase.explicit, Phase.generate),  # seeds do not shrink usefully: report, not shrink
+    suppress_health_check=(HealthCheck.too_slow,))
+settings.register_profile(
+    "long", max_examples=200, deadline=None, print_blob=True,
+    suppress_health_check=(HealthCheck.too_slow,))
+PROFILE_NAME = os.environ.get("HYPOTHESIS_PROFILE", "ci")
+PROFILE = settings.get_profile(PROFILE_NAME)
+#: Steps per run: 30 in CI, 40 in the long profile.
+STEPS = 40 if PROFILE_NAME == "long" else 30
+
+SOLVERS = hk.available_solvers()
+GUARDED = ("exact", "hqp", "successive")
+BASELINES = tuple(m for m in SOLVERS if m not in GUARDED)
+
+worlds = st.builds(
+    WorldParameters,
+    seed=st.integers(0, 2**32 - 1),
+    joints=st.integers(3, 40),
+    plane=st.sampled_from(("xz", "3d")),
+    obstacles=st.integers(0, 30),
+    target=st.sampled_from(TARGET_KINDS),
+)
+
+
+def _profile(fraction: float = 1.0) -> settings:
+    return settings(PROFILE, max_examples=max(1, round(PROFILE.max_examples * fraction)))
+
+
+def _describe(world: RandomWorld, run: CheckedRun) -> str:
+    lines = [f"{run.method}: {world.describe()}"]
+    lines += [f"  tick {v.step}: {v.rule}: {v.detail}" for v in run.violations]
+    return "\n".join(lines)
+
+
+def _without_zoned_repulsive(world: RandomWorld) -> RandomWorld:
+    """The world without repulsive obstacles that have entrance zones (see ``ZONE_JUMP``)."""
+    keep = [k for k, o in enumerate(world.obstacles) if o.is_attractive or not o.entrance_zones]
+    return dataclasses.replace(world, obstacles=tuple(world.obstacles[k] for k in keep),
+                               obstacle_recipes=tuple(world.obstacle_recipes[k] for k in keep))
+
+
+def _world(params: WorldParameters, cache: Path) -> RandomWorld:
+    world = random_world(params, cache)
+    lim = world.robot.limited
+    assert np.all(world.q0[lim] >= world.robot.lower[lim])
+    assert np.all(world.q0[lim] <= world.robot.upper[lim])
+    world.controller("exact").check_start(world.q0)  # the start is clear: refused otherwise
+    return world
+
+
+# ---------------------------------------------------------------- the generator itself
+@given(params=worlds)
+@_profile(0.5)
+def test_random_worlds_are_valid_and_reproducible(params: WorldParameters,
+                                                  snake_cache: Path) -> None:
+    world = _world(params, snake_cache)
+    assert world.robot.nv == params.joints
+    assert len(world.obstacles) <= params.obstacles
+    again = random_world(params, snake_cache)
+    np.testing.assert_array_equal(again.q0, world.q0)
+    np.testing.assert_array_equal(again.target_position, world.target_position)
+    assert [o.name for o in again.obstacles] == [o.name for o in world.obstacles]
+    for a, b in zip(again.obstacles, world.obstacles, strict=True):
+        np.testing.assert_array_equal(a.center, b.center)
+
+
+def test_generator_covers_every_obstacle_recipe_and_target(snake_cache: Path) -> None:
+    """Across a few worlds every recipe occurs and survives the start-clearance filter."""
+    from hyperik_pin.testing import RANDOM_OBSTACLE_KINDS
+
+    recipes: set[str] = set()
+    for seed, target in enumerate(TARGET_KINDS):
+        params = WorldParameters(seed, 8 + seed, "xz" if seed % 2 else "3d", 30, target)
+        recipes.update(random_world(params, snake_cache).obstacle_recipes)
+    assert recipes == set(RANDOM_OBSTACLE_KINDS)
+
+
+# --------------------------------------------------------- limits, velocity, finiteness
+@pytest.mark.parametrize("method", SOLVERS)
+@given(params=worlds)
+@_profile()
+def test_limits_velocity_and_finiteness(method: str, params: WorldParameters,
+                                        snake_cache: Path) -> None:
+    world = _world(params, snake_cache)
+    run = run_checked(world, method, STEPS)
+    detail = _describe(world, run)
+    assert run.limit_violations == 0, detail
+    assert run.velocity_violations == 0, detail
+    assert run.nonfinite == 0, detail
+    lim = world.robot.limited
+    assert np.all(run.q[:, lim] >= world.robot.lower[lim]), detail
+    assert np.all(run.q[:, lim] <= world.robot.upper[lim]), detail
+
+
+# ---------------------------------------------------------------------------- clearance
+FIRST_ORDER = (
+    "BUG: the clearance is kept to first order only. ObstacleAvoidanceTask gives rows to pairs "
+    "closer than d_i and predicts d + J_d qdot dt; one tick can move a point of a long snake "
+    "farther than d_i - d_s (a pair with no row penetrates) or far enough that the linear "
+    "prediction is wrong by centimetres (a pair with a row penetrates). Neither is declared, "
+    "although qdot = 0 always keeps the clearance (static obstacles): nothing checks the step")
+
+
+@pytest.mark.parametrize("method", GUARDED)
+@pytest.mark.xfail(strict=True, reason=FIRST_ORDER + "; and repulsive obstacles with entrance "
+                   "zones jump (ZONE_JUMP, below)")
+# Known failures (campaign seed 0, scenarios 71 and 8; a CI find): exact and hqp penetrate a
+# shell / zoned sphere at tick 2-3, successive a sphere at tick 1, hqp an attractive sphere.
+@example(params=WorldParameters(seed=376378322, joints=31, plane="3d", obstacles=18,
+                                target="unreachable"))
+@example(params=WorldParameters(seed=1359923601, joints=31, plane="3d", obstacles=3,
+                                target="reachable"))
+@example(params=WorldParameters(seed=4685, joints=35, plane="3d", obstacles=9,
+                                target="unreachable"))
+@given(params=worlds)
+@_profile()
+def test_clearance_is_kept_unless_declared(method: str, params: WorldParameters,
+                                           snake_cache: Path) -> None:
+    """No undeclared penetration at all from a clear start."""
+    world = _world(params, snake_cache)
+    run = run_checked(world, method, STEPS)
+    assert run.penetrations_feasible == 0, _describe(world, run)
+
+
+@pytest.mark.parametrize("method", GUARDED)
+@given(params=worlds)
+@_profile()
+def test_clearance_is_kept_at_moderate_speed(method: str, params: WorldParameters,
+                                             snake_cache: Path) -> None:
+    """With no point moving more than d_m / 4 in one tick, no penetration goes undeclared.
+
+    A point beyond joint k moves at most ``vmax dt sum_k r_k`` per tick, ``r_k`` the length
+    of the chain after joint k; ``max_joint_velocity`` is lowered to make that d_m / 4, so
+    that the first-order obstacle rows are exact enough (see ``FIRST_ORDER``). Repulsive
+    obstacles with entrance zones are left out (``ZONE_JUMP``).
+    """
+    world = _without_zoned_repulsive(_world(params, snake_cache))
+    lengths = np.array(world.spec.link_lengths)
+    lever = float(np.sum(np.cumsum(lengths[::-1])))  # sum over joints of the chain after it
+    dm = min((o.critical_distance for o in world.obstacles), default=0.05)
+    vmax = min(world.settings.max_joint_velocity, 0.25 * dm / (world.settings.dt * lever))
+    world = dataclasses.replace(world, settings=dataclasses.replace(world.settings,
+                                                                    max_joint_velocity=vmax))
+    run = run_checked(world, method, STEPS)
+    assert run.velocity_violations == 0
+    assert run.penetrations_feasible == 0, _describe(world, run)
+
+
+@pytest.fixture(scope="module")
+def long_snake(snake_cache: Path) -> hk.RobotModel:
+    spec = SnakeSpec(joints=10, link_lengths=(0.5,) * 10, limits=(None,) * 10, name="fast10")
+    return hk.RobotModel.from_urdf(snake_urdf_path(spec, cache_dir=snake_cache))
+
+
+@pytest.mark.parametrize("method", GUARDED)
+@pytest.mark.xfail(strict=True, reason=FIRST_ORDER)
+def test_fast_approach_from_beyond_the_influence_distance(long_snake: hk.RobotModel,
+                                                          method: str) -> None:
+    """The tip of a stretched 5 m snake moves 0.3 m in one tick (dt 0.02 s, 2 rad/s) and
+    enters a sphere 0.15 m away (d_i = 0.1 m) on the first tick, undeclared."""
+    settings_ = hk.ControllerSettings(dt=0.02)
+    kin = hk.Kinematics(long_snake)
+    kin.update(np.zeros(10))
+    tip = kin.tip_position.copy()
+    gap = 0.15  # > d_i = 0.1
+    sphere = hk.Obstacle("ahead", "repulsive_sphere",
+                         tip + np.array([0.0, 0.0, 0.3 + long_snake.segments.radius[-1] + gap]),
+                         0.05, 0.1, radius=0.3)
+    target = tip + np.array([0.0, 0.0, 1.5])  # straight through the sphere
+    controller = hk.Controller(long_snake, (sphere,), lambda t: (target, np.zeros(3)), method,
+                               settings_)
+    assert controller.check_start(np.zeros(10)).clearance[0] == pytest.approx(gap)
+    q = np.zeros(10)
+    declared = False
+    for k in range(10):
+        qdot, report = controller.step(q, k * settings_.dt)
+        if k > 0:
+            assert report.clearance[0] >= -1e-9 or declared, (k, report.clearance)
+        declared = report.clearance_infeasible or report.level_status.get("obstacles") == "infeasible"
+        q = controller.integrate(q, qdot)
+
+
+# ------------------------------------------------------------------------------ baselines
+@pytest.mark.parametrize("method", BASELINES)
+@example(params=WorldParameters(seed=14, joints=10, plane="xz", obstacles=18, target="at_base"))
+@given(params=worlds)
+@_profile(0.5)
+def test_baselines_declare_every_penetration(method: str, params: WorldParameters,
+                                             snake_cache: Path) -> None:
+    """They ignore obstacles by design, so every penetration they cause must be declared.
+
+    Repulsive obstacles with entrance zones are left out (``ZONE_JUMP``).
+    """
+    world = _without_zoned_repulsive(_world(params, snake_cache))
+    run = run_checked(world, method, STEPS)
+    assert run.penetrations_feasible == 0, _describe(world, run)
+
+
+ZONE_JUMP = (
+    "BUG: a repulsive obstacle with an entrance zone has a discontinuous clearance. "
+    "DistanceEngine._pair drops the parts of a link inside a zone (a link wholly inside has "
+    "clearance inf) and computes no rim distance for repulsive kinds (shell_rim_points and "
+    "_rim_pair serve attractive shells only), so a link that sits in the zone and inside the "
+    "obstacle and slides out of the zone jumps from inf to a penetration, unseen and undeclared")
+#: One zoned sphere (r = 0.30 m, zone r = 0.36 m centred on its surface) and a 16-joint 3D
+#: snake whose last link is in the zone: every solver leaves the zone into the sphere at
+#: tick 9-10 (clearance inf -> -0.08 .. -0.12 m).
+ZONE_WORLD = WorldParameters(seed=211, joints=16, plane="3d", obstacles=1, target="at_base")
+
+
+@pytest.mark.parametrize("method", SOLVERS)
+@pytest.mark.xfail(strict=True, reason=ZONE_JUMP)
+def test_leaving_an_entrance_zone_inside_the_obstacle_is_seen(method: str,
+                                                               snake_cache: Path) -> None:
+    world = random_world(ZONE_WORLD, snake_cache)
+    assert world.obstacle_recipes == ("zoned_sphere",)
+    run = run_checked(world, method, 12)
+    assert run.penetrations_feasible == 0, _describe(world, run)
+
+
+# --------------------------------------------------------------------------- determinism
+@pytest.mark.parametrize("method", SOLVERS)
+@given(params=worlds)
+@_profile(0.25)
+def test_identical_inputs_give_identical_runs(method: str, params: WorldParameters,
+                                              snake_cache: Path) -> None:
+    first = run_checked(_world(params, snake_cache), method, STEPS)
+    second = run_checked(random_world(params, snake_cache), method, STEPS)
+    assert first.same_as(second), f"{method}: {params}"
