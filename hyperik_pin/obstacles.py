@@ -324,26 +324,6 @@ class DistanceEngine:
             else:
                 self._placements.append(coal.Transform3s())
 
-    # ------------------------------------------------------------------ broad phase
-    def _broad(self, obs: Obstacle, starts: FloatArray, ends: FloatArray) -> FloatArray:
-        """Clearance (exact for spheres/half-spaces, a lower bound otherwise), (L,)."""
-        r = self.link_radius
-        if obs.kind == "half_space":
-            h0 = (starts - obs.center) @ obs.normal
-            h1 = (ends - obs.center) @ obs.normal
-            return np.minimum(h0, h1) - r
-        closest, _ = closest_points_on_segments(obs.center, starts, ends)
-        dist = np.linalg.norm(closest - obs.center, axis=1)
-        if obs.kind == "attractive_sphere":
-            far = np.maximum(np.linalg.norm(starts - obs.center, axis=1),
-                             np.linalg.norm(ends - obs.center, axis=1))
-            if obs.entrance_zones:
-                # Shell: a link wholly outside is bounded by its nearest point.
-                return np.where(dist >= obs.radius, dist - obs.radius - r,
-                                obs.radius - far - r)
-            return obs.radius - far - r
-        return dist - obs.bounding_radius() - r
-
     # ----------------------------------------------------------------- narrow phase
     def _coal_pair(self, k: int, a: FloatArray, b: FloatArray,
                    radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray]:
