@@ -211,21 +211,21 @@ def _drive(slots: list[_Slot], spawn: Any, pending: collections.deque[tuple[int,
             message = None
         if message is not None:
             wid, kind, payload = message
-            slot = next((s for s in slots if s.wid == wid and s.task is not None), None)
-            if slot is None:
+            owner = next((s for s in slots if s.wid == wid and s.task is not None), None)
+            if owner is None:
                 pass  # a late message of a worker that was stopped
             elif kind == "start":
-                slot.running, slot.since = payload, time.perf_counter()
+                owner.running, owner.since = payload, time.perf_counter()
             else:
                 outcome = RunOutcome(**payload)
                 outcomes.append(outcome)
                 done_runs += 1
-                assert slot.task is not None
-                slot.task[1].remove(outcome.solver)
-                if not slot.task[1]:
-                    feed(slot)
+                assert owner.task is not None
+                owner.task[1].remove(outcome.solver)
+                if not owner.task[1]:
+                    feed(owner)
                 else:
-                    slot.running = None
+                    owner.running = None
                 if progress and done_runs % 50 == 0:
                     rate = done_runs / (time.perf_counter() - started)
                     print(f"  {done_runs}/{total_runs} runs, {rate:.2f} runs/s",
@@ -234,7 +234,8 @@ def _drive(slots: list[_Slot], spawn: Any, pending: collections.deque[tuple[int,
             if slot.task is None:
                 continue
             dead = not slot.process.is_alive()
-            late = time.perf_counter() - slot.since > timeout
+            # Only a started run can be late (a fresh worker spends a second on imports).
+            late = slot.running is not None and time.perf_counter() - slot.since > timeout
             if dead or late:
                 why = (f"worker exited with code {slot.process.exitcode}" if dead
                        else f"no result after {timeout:g} s")

@@ -61,7 +61,8 @@ def spatial(make_snake: MakeSnake) -> hk.RobotModel:
                                 limits=(None, 1.5, None, 1.5, None, None), name="degenerate6"))
 
 
-def _constant(position: Sequence[float]) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
+def _constant(position: Sequence[float] | np.ndarray,
+              ) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
     p = np.asarray(position, dtype=float)
     return lambda t: (p.copy(), np.zeros(3))
 
@@ -79,7 +80,8 @@ class Ticks:
         return self.reports[0]
 
 
-def _run(robot: hk.RobotModel, obstacles: tuple[hk.Obstacle, ...], target: Sequence[float],
+def _run(robot: hk.RobotModel, obstacles: tuple[hk.Obstacle, ...],
+         target: Sequence[float] | np.ndarray,
          q0: np.ndarray, method: str, *, steps: int = 20, allow_penetration: bool = False,
          settings: hk.ControllerSettings | None = None,
          axes: tuple[int, ...] = (0, 2)) -> Ticks:
