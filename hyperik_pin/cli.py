@@ -311,16 +311,22 @@ def _cmd_build_urdf(args: argparse.Namespace, stdout: TextIO) -> int:
     return 0
 
 
+def _read_run(path: Path) -> dict[str, Any]:
+    """A saved run.npz; an unreadable file is a HyperIKError naming it."""
+    from .simulation import load_run
+
+    try:
+        return load_run(path)
+    except (OSError, ValueError) as exc:
+        raise HyperIKError(f"{path}: cannot read the run file: {exc}") from None
+
+
 def _cmd_plot(args: argparse.Namespace, stdout: TextIO) -> int:
     from .plots import require_matplotlib, save_thesis_plots
-    from .simulation import load_run
 
     require_matplotlib()
     path: Path = args.run
-    try:
-        run = load_run(path)
-    except (OSError, ValueError) as exc:
-        raise HyperIKError(f"{path}: cannot read the run file: {exc}") from None
+    run = _read_run(path)
     out: Path = args.output if args.output is not None else path.parent
     _check_out_dir(out)
     written = save_thesis_plots(run, out)
@@ -343,15 +349,11 @@ def _replay_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Path:
 
 def _cmd_replay(args: argparse.Namespace, stdout: TextIO) -> int:
     from .scenario import load_scenario
-    from .simulation import load_run
     from .viz import require_meshcat, write_replay
 
     require_meshcat()
     path: Path = args.run
-    try:
-        run = load_run(path)
-    except (OSError, ValueError) as exc:
-        raise HyperIKError(f"{path}: cannot read the run file: {exc}") from None
+    run = _read_run(path)
     output: Path = args.output if args.output is not None else path.parent / REPLAY_FILE
     _check_replay_path(output)
     scenario = load_scenario(_replay_scenario(args, run))
