@@ -28,6 +28,10 @@ TargetFunction = Callable[[float], tuple[FloatArray, FloatArray]]
 INEQUALITY_METHODS = frozenset({"hqp"})
 #: Methods that honour inequality rows beside their equality rows.
 GUARDED_METHODS = frozenset({"exact", "successive"})
+#: Bisection steps of the step check (the scale is found to 2^-8), and how many times a
+#: landing that fails on pairs the bisection did not watch restarts it with those pairs.
+STEP_CHECK_BISECTIONS = 8
+STEP_CHECK_ROUNDS = 3
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,12 @@ class ControllerSettings:
         obstacle_guard: Recursive solvers also get the velocity-damper rows of ``hqp`` as
             inequalities, saturated when violated (the clearance guarantee); ``False`` is the
             thesis's method alone.
+        step_check: Check every step where it lands (the distances at ``q + qdot dt``) and,
+            if a body point would come within d_m / 2 of an obstacle, or closer to one it is
+            already within d_m / 2 of, scale qdot back toward zero until none does (methods
+            that handle obstacles); the report gives the scale. The obstacle rows are first
+            order; this makes the clearance hold for steps of any size. For the chapter-2
+            baselines the check only declares.
         posture_gain: Gain [1/s] of an optional fourth level below the tip,
             ``qdot = -k (q - q_mid)`` on the limited joints (0 = off): the thesis's push to
             the centre, kept where it cannot disturb the three priorities.
@@ -72,6 +82,7 @@ class ControllerSettings:
     posture_gain: float = 0.0
     joint_centering: Literal["off", "above_pose"] = "off"
     obstacle_guard: bool = True
+    step_check: bool = True
     damping_epsilon: float = 0.02
     damping_max: float = 0.02
     qp_backend: str = "proxsuite"
@@ -125,6 +136,8 @@ class TickReport:
             obstacle level is not being kept (joint bounds forbid it, or the method does
             not enforce obstacles). ``level_status["obstacles"]`` is then ``infeasible``.
         level_status: Status of each level by name (``joint_limits``, ``obstacles``, ...).
+        step_scale: The factor the step check scaled qdot by (1 = not scaled; then every
+            level below the obstacles is ``degraded``).
     """
 
     t: float
@@ -139,6 +152,7 @@ class TickReport:
     solve_time_s: float
     clearance_infeasible: bool = False
     level_status: dict[str, str] = field(default_factory=dict)
+    step_scale: float = 1.0
 
 
 class Controller:
@@ -189,6 +203,11 @@ class Controller:
         self.pose_task = pose_task or PoseTask(gain=s.pose_gain)
         self.uses_inequalities = method in INEQUALITY_METHODS
         self.last_state: ObstacleState | None = None
+        self.scales_steps = s.step_check and (method in GUARDED_METHODS
+                                              or method in INEQUALITY_METHODS)
+        self._guard_floor = 0.5 * dm[:, None]
+        # (q, distances) where the last checked step landed; the kinematics are there too
+        self._landed: tuple[FloatArray, ObstacleState] | None = None
 
     def lock_joint(self, index: int) -> None:
         """Force joint ``index`` (0-based) to zero velocity from now on (a fault)."""
@@ -237,9 +256,13 @@ class Controller:
             where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
                      f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
             raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
-        kin.update(q)
-        state = ObstacleState.from_pairs(
-            self.distances.compute(kin.segment_start, kin.segment_end))
+        landed, self._landed = self._landed, None
+        if landed is not None and np.array_equal(q, landed[0]):
+            state = landed[1]  # the step check left the kinematics and distances here
+        else:
+            kin.update(q)
+            state = ObstacleState.from_pairs(
+                self.distances.compute(kin.segment_start, kin.segment_end))
         target_pos, target_vel = self.target(t)
         if not (np.all(np.isfinite(target_pos)) and np.all(np.isfinite(target_vel))):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
@@ -288,19 +311,96 @@ class Controller:
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
             statuses = {name: "failed" for name in statuses}
-        elapsed = time.perf_counter() - start
         self.last_state = state
         axes = list(self.pose_task.position_axes)
-        err = float(np.linalg.norm(target_pos[axes] - self.kinematics.tip_position[axes]))
+        tip = self.kinematics.tip_position.copy()
+        err = float(np.linalg.norm(target_pos[axes] - tip[axes]))
         alpha = self.obstacle_task.activations(state)
-        infeasible = self._clearance_infeasible(state, qdot)
+        predicted = self._clearance_rates(state)
+        scale, landed_clear = 1.0, True
+        if self.obstacles and self.settings.step_check:
+            qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
+                                                         state, problem)
+        infeasible = not landed_clear or self._clearance_infeasible(predicted, qdot)
+        if scale < 1.0:
+            below = [r.name for r in solution.levels]
+            for name in below[below.index("obstacles") + 1:] if "obstacles" in below else below:
+                if statuses.get(name) == "ok":
+                    statuses[name] = "degraded"
         if infeasible:
             statuses["obstacles"] = "infeasible"
-        return qdot, TickReport(t, self.kinematics.tip_position.copy(), target_pos.copy(), err,
-                                state.clearance.copy(), state.critical_link.copy(), h, alpha,
-                                solution, elapsed, infeasible, statuses)
+        elapsed = time.perf_counter() - start
+        return qdot, TickReport(t, tip, target_pos.copy(), err, state.clearance.copy(),
+                                state.critical_link.copy(), h, alpha, solution, elapsed,
+                                infeasible, statuses, scale)
 
-    def _clearance_infeasible(self, state: ObstacleState, qdot: FloatArray) -> bool:
+    def _land(self, q: FloatArray, qdot: FloatArray) -> tuple[FloatArray, ObstacleState]:
+        """Kinematics and distances where ``qdot`` takes ``q`` in one tick."""
+        q_next = self.integrate(q, qdot)
+        self.kinematics.update(q_next)
+        return q_next, ObstacleState.from_pairs(self.distances.compute(
+            self.kinematics.segment_start, self.kinematics.segment_end))
+
+    def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
+                    problem: StackProblem) -> tuple[FloatArray, float, bool]:
+        """The step check (``ControllerSettings.step_check``): (qdot, scale, landed clear).
+
+        A pair may not land below ``min(its clearance now, d_m / 2)``. ``qdot`` is scaled
+        toward the point of the joint bounds nearest to zero (zero unless noise put q
+        outside a limit), which always keeps the clearance of static obstacles. The scale
+        is found by bisection on the pairs that failed, with forward kinematics only, and
+        the landing is then checked on every pair. Methods that do not handle obstacles
+        are only checked.
+        """
+        floor = np.minimum(state.pairs.clearance, self._guard_floor) - 1e-12
+        landing = self._land(q, qdot)
+        failed = landing[1].pairs.clearance < floor
+        if not failed.any() or not self.scales_steps:
+            self._landed = landing
+            return qdot, 1.0, not failed.any()
+        rest = np.clip(0.0, problem.lower, problem.upper)
+        watched = failed
+        hi = 1.0
+        for _ in range(STEP_CHECK_ROUNDS):
+            obs, links = np.nonzero(watched)
+
+            def clear(scale: float, obs: np.ndarray = obs, links: np.ndarray = links) -> bool:
+                starts, ends = self.kinematics.segments_at(
+                    self.integrate(q, rest + scale * (qdot - rest)))
+                return all(self.distances.pair_clearance(int(k), int(i), starts[i], ends[i])
+                           >= floor[k, i] for k, i in zip(obs, links, strict=True))
+
+            if not clear(0.0):
+                break
+            lo = 0.0
+            for _ in range(STEP_CHECK_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if clear(mid) else (lo, mid)
+            scaled = rest + lo * (qdot - rest)
+            landing = self._land(q, scaled)
+            failed = landing[1].pairs.clearance < floor
+            if not failed.any():
+                self._landed = landing
+                logger.debug("step check: qdot scaled by %.4f", lo)
+                return scaled, lo, True
+            watched, hi = watched | failed, lo
+        landing = self._land(q, rest)
+        self._landed = landing
+        return rest, 0.0, not bool(np.any(landing[1].pairs.clearance < floor))
+
+    def _clearance_rates(self, state: ObstacleState) -> tuple[np.ndarray, FloatArray,
+                                                              FloatArray] | None:
+        """(obstacle index, clearance, J_d) of every near pair, for the first-order check."""
+        pairs = state.pairs
+        obs, links = np.nonzero(pairs.near)
+        if obs.size == 0:
+            return None
+        jd = self.kinematics.reduced_jacobians(pairs.link_points[obs, links], links,
+                                               pairs.normals[obs, links])
+        return obs, pairs.clearance[obs, links], jd
+
+    def _clearance_infeasible(self, predicted: tuple[np.ndarray, FloatArray, FloatArray] | None,
+                              qdot: FloatArray) -> bool:
         """True when the obstacle level is not being kept after the solve.
 
         That is, for a link within d_i of an obstacle: it is below d_m and still closing
@@ -308,14 +408,10 @@ class Controller:
         the joint bounds forbid better, or the method does not enforce obstacles (the
         chapter-2 baselines). Every near link is checked, not only the critical one.
         """
-        pairs = state.pairs
-        obs, links = np.nonzero(pairs.near)
-        if obs.size == 0:
+        if predicted is None:
             return False
-        jd = self.kinematics.reduced_jacobians(pairs.link_points[obs, links], links,
-                                               pairs.normals[obs, links])
+        obs, clearance, jd = predicted
         rate = jd @ qdot
-        clearance = pairs.clearance[obs, links]
         closing_below = (clearance < self.obstacle_task.critical_distance[obs]) & (rate < -1e-9)
         through = clearance + rate * self.settings.dt < 0.0
         return bool(np.any(closing_below | through))

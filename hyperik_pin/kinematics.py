@@ -160,6 +160,22 @@ class Kinematics:
         self.segment_end = (np.einsum("lij,lj->li", self._rotations, segs.end_local)
                             + self._translations)
 
+    def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Link segments (starts, ends), shapes (L, 3), at ``q``, without changing this
+        object's state and without Jacobians (forward kinematics only)."""
+        if self._chain is not None:
+            placements = self._chain.update(np.asarray(q, dtype=float))[self._seg_index]
+            rotations, translations = placements[:, :3, :3], placements[:, :3, 3]
+        else:
+            pin = self._pin
+            data = self.robot.model.createData()
+            pin.forwardKinematics(self.robot.model, data, np.asarray(q, dtype=float))
+            rotations = np.array([data.oMi[j].rotation for j in self._seg_joints])
+            translations = np.array([data.oMi[j].translation for j in self._seg_joints])
+        segs = self.robot.segments
+        return (np.einsum("lij,lj->li", rotations, segs.start_local) + translations,
+                np.einsum("lij,lj->li", rotations, segs.end_local) + translations)
+
     def tip_jacobian(self) -> FloatArray:
         """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv)."""
         return self._tip_jacobian

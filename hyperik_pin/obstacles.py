@@ -12,9 +12,11 @@ Two phases:
   for spheres and half-spaces (point-segment, eqs. 3.5-3.6), a lower bound for other
   shapes; pairs farther than the influence distance stop here;
 * narrow phase on the near pairs: coal's GJK/EPA gives nearest points and normal for
-  repulsive shapes (sphere, capsule, box, half-space). Keep-in regions (attractive
-  spheres) have no coal query, so they are analytic: the farthest point of a segment from
-  a centre is one of its end points.
+  repulsive capsules, boxes and every obstacle with entrance zones. For spheres and
+  half-spaces without zones the broad phase is already exact, and its closest points
+  give the critical points and normals in closed form (the same as coal's, checked in
+  the tests), so they never go to coal. Keep-in regions (attractive spheres) have no
+  coal query either: the farthest point of a segment from a centre is an end point.
 
 Entrance zones (spheres) mark where an obstacle is not enforced: the parts of a link
 inside a zone are ignored for that obstacle. An attractive sphere *with* entrance zones
@@ -306,6 +308,11 @@ class DistanceEngine:
                                 if kd in ("repulsive_sphere", "repulsive_capsule", "repulsive_box")],
                                dtype=int)
         self._round_centers = np.array([obstacles[i].center for i in self._round]).reshape(-1, 3)
+        # closed-form critical points: spheres and half-spaces without entrance zones
+        self._closed = np.array([kinds[i] in ("repulsive_sphere", "half_space")
+                                 and not obstacles[i].entrance_zones
+                                 for i in range(len(obstacles))], dtype=bool).reshape(-1)
+        self._round_closed = self._closed[self._round]
         self._round_radii = np.array([obstacles[i].bounding_radius() for i in self._round])
         self._planes = np.array([i for i, kd in enumerate(kinds) if kd == "half_space"], dtype=int)
         self._plane_points = np.array([obstacles[i].center for i in self._planes]).reshape(-1, 3)
@@ -313,7 +320,7 @@ class DistanceEngine:
         self._shells = [i for i in range(len(obstacles)) if shell[i]]
         self._multi_zone_shells = [i for i, obs in enumerate(obstacles)
                                    if obs.is_attractive and len(obs.entrance_zones) > 1]
-        self._narrow = ~shell
+        self._narrow = ~shell & ~self._closed
         self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
         self._placements = []
         for obs in obstacles:
@@ -533,14 +540,31 @@ class DistanceEngine:
             w = self._round_centers[:, None, :] - starts[None]  # (S, L, 3)
             t = np.clip(np.einsum("sli,li->sl", w, v) / vv, 0.0, 1.0)
             closest = starts[None] + t[..., None] * v[None]
-            dist = np.linalg.norm(closest - self._round_centers[:, None, :], axis=2)
+            offset = closest - self._round_centers[:, None, :]
+            dist = np.linalg.norm(offset, axis=2)
             clearance[self._round] = dist - self._round_radii[:, None] - r[None]
+            if np.any(self._round_closed):  # spheres: p_0 = c_s - r n, p_obs = c + R n
+                k = self._round[self._round_closed]
+                n = _unit_rows(offset[self._round_closed].reshape(-1, 3)).reshape(-1, n_links, 3)
+                normals[k] = n
+                link_pts[k] = closest[self._round_closed] - r[None, :, None] * n
+                obs_pts[k] = (self._round_centers[self._round_closed, None, :]
+                              + self._round_radii[self._round_closed, None, None] * n)
         if self._planes.size:
             rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
             rel1 = ends[None] - self._plane_points[:, None, :]
             h0 = np.einsum("pli,pi->pl", rel0, self._plane_normals)
             h1 = np.einsum("pli,pi->pl", rel1, self._plane_normals)
             clearance[self._planes] = np.minimum(h0, h1) - r[None]
+            closed = self._closed[self._planes]
+            if np.any(closed):  # the lower end point; ties go to the start of the link
+                k = self._planes[closed]
+                lower = np.where((h1 < h0)[closed, :, None], ends[None], starts[None])
+                n = self._plane_normals[closed, None, :]
+                height = np.minimum(h0, h1)[closed, :, None]
+                normals[k] = np.broadcast_to(n, lower.shape)
+                link_pts[k] = lower - r[None, :, None] * n
+                obs_pts[k] = lower - height * n
         for k in self._multi_zone_shells:  # rare: per-link reference path
             clearance[k] = -np.inf
         clearance[self.excluded] = np.inf
@@ -559,6 +583,15 @@ class DistanceEngine:
             link_pts[k, link], obs_pts[k, link], normals[k, link] = result[1], result[2], result[3]
         near = clearance < self._influence[:, None]
         return PairDistances(clearance, link_pts, obs_pts, normals, near)
+
+    def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
+                       end: FloatArray) -> float:
+        """Clearance [m] of one (obstacle, link) pair with the link on [start, end]."""
+        if self.excluded[obstacle, link]:
+            return math.inf
+        result = self._pair(obstacle, self.obstacles[obstacle], start, end,
+                            float(self.link_radius[link]))
+        return math.inf if result is None else result[0]
 
     def _pair(self, k: int, obs: Obstacle, a: FloatArray, b: FloatArray,
               radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ class RunResult:
         level_status: (T, L) strings. solve_time: (T,) [s]. wall_time_s: whole run [s].
         obstacle_names, critical_distance, influence_distance: (O,).
         joint_lower, joint_upper: (n,). clearance_infeasible: (T,) bool.
+        step_scale: (T,), the factor of the step check (1 = not scaled).
         q_final: q after the last step (n,). scenario_path: the scenario file it ran.
     """
 
@@ -62,6 +63,7 @@ class RunResult:
     clearance_infeasible: np.ndarray
     q_final: FloatArray
     scenario_path: str = ""
+    step_scale: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> dict[str, Any]:
         """The per-run figures of SPEC §7 as a JSON-ready dict."""
@@ -88,6 +90,7 @@ class RunResult:
             "below_critical_steps": {n: int(b) for n, b in zip(self.obstacle_names, below,
                                                                strict=True)},
             "clearance_infeasible_steps": int(np.sum(self.clearance_infeasible)),
+            "scaled_steps": int(np.sum(self.step_scale < 1.0)),
             "infeasible_steps_per_level": infeasible_levels,
             "step_time_median_us": float(np.median(self.solve_time) * 1e6),
             "step_time_p99_us": float(np.percentile(self.solve_time, 99) * 1e6),
@@ -134,6 +137,7 @@ def run_scenario(scenario: Scenario, method: str | None = None, *,
     rec_clear, rec_link = np.zeros((steps, n_obs)), np.zeros((steps, n_obs), dtype=int)
     rec_alpha, rec_h = np.zeros((steps, n_obs)), np.zeros((steps, n))
     rec_infeasible = np.zeros(steps, dtype=bool)
+    rec_scale = np.ones(steps)
     level_names: tuple[str, ...] = ()
     rec_res: FloatArray = np.zeros((steps, 0))
     rec_status = np.zeros((steps, 0), dtype="<U10")
@@ -162,6 +166,7 @@ def run_scenario(scenario: Scenario, method: str | None = None, *,
         rec_status[k] = [report.level_status.get(r.name, r.status)
                          for r in report.solution.levels]
         rec_infeasible[k] = report.clearance_infeasible
+        rec_scale[k] = report.step_scale
         q = controller.integrate(q, qdot)
         if progress is not None:
             progress(k + 1, steps)
@@ -174,4 +179,4 @@ def run_scenario(scenario: Scenario, method: str | None = None, *,
         np.array([o.critical_distance for o in scenario.obstacles]),
         np.array([o.influence_distance for o in scenario.obstacles]),
         scenario.robot.lower.copy(), scenario.robot.upper.copy(), rec_infeasible, q,
-        str(scenario.path.resolve()))
+        str(scenario.path.resolve()), rec_scale)

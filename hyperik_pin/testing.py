@@ -211,11 +211,17 @@ class CheckedRun:
         return not (self.limit_violations or self.velocity_violations or self.nonfinite
                     or self.penetrations_feasible)
 
-    def same_as(self, other: CheckedRun) -> bool:
-        """Bit-identical states, commands, clearances and declarations."""
-        return (np.array_equal(self.q, other.q, equal_nan=True)
-                and np.array_equal(self.qdot, other.qdot, equal_nan=True)
-                and np.array_equal(self.clearance, other.clearance, equal_nan=True)
+    def same_as(self, other: CheckedRun, atol: float = 0.0) -> bool:
+        """Same states, commands, clearances (bit-identical when ``atol`` is 0) and the
+        same declarations and level statuses."""
+        def close(a: np.ndarray, b: np.ndarray) -> bool:
+            if atol == 0.0:
+                return bool(np.array_equal(a, b, equal_nan=True))
+            return a.shape == b.shape and bool(np.allclose(a, b, rtol=0.0, atol=atol,
+                                                           equal_nan=True))
+
+        return (close(self.q, other.q) and close(self.qdot, other.qdot)
+                and close(self.clearance, other.clearance)
                 and np.array_equal(self.declared, other.declared)
                 and np.array_equal(self.level_status, other.level_status))
 

@@ -482,3 +482,29 @@ def test_vectorised_shell_matches_the_per_link_reference() -> None:
             np.testing.assert_allclose(pairs.link_points[0, link], ref[1], atol=1e-12)
             np.testing.assert_allclose(pairs.normals[0, link], ref[3], atol=1e-12)
     assert compared > 1000
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_closed_form_spheres_and_half_spaces_match_coal(seed: int) -> None:
+    """Spheres and half-spaces never go to coal in ``compute``; their closed-form critical
+    points, normals and clearances agree with coal's GJK on the same capsules."""
+    rng = np.random.default_rng(seed)
+    obstacles = tuple(
+        Obstacle(f"s{k}", "repulsive_sphere", rng.uniform(-1, 1, 3), 0.02, FAR,
+                 radius=float(rng.uniform(0.05, 0.4))) for k in range(3)) + tuple(
+        Obstacle(f"h{k}", "half_space", rng.uniform(-1, 1, 3), 0.02, FAR,
+                 normal=rng.normal(size=3)) for k in range(2))
+    radius = rng.uniform(0.0, 0.03, 8)
+    engine = DistanceEngine(obstacles, radius)
+    starts = rng.uniform(-1.5, 1.5, (8, 3))
+    ends = starts + rng.normal(scale=0.4, size=(8, 3))
+    pairs = engine.compute(starts, ends)
+    for k in range(len(obstacles)):
+        for link in range(8):
+            d, p_link, p_obs, n = engine._coal_pair(k, starts[link], ends[link],
+                                                    float(radius[link]))
+            assert pairs.clearance[k, link] == pytest.approx(d, abs=1e-7)
+            if d > 1e-6:  # coal's points are unique only outside the obstacle
+                np.testing.assert_allclose(pairs.link_points[k, link], p_link, atol=1e-6)
+                np.testing.assert_allclose(pairs.obstacle_points[k, link], p_obs, atol=1e-6)
+                np.testing.assert_allclose(pairs.normals[k, link], n, atol=1e-6)

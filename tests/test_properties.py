@@ -81,13 +81,6 @@ def _describe(world: RandomWorld, run: CheckedRun) -> str:
     return "\n".join(lines)
 
 
-def _without_zoned_repulsive(world: RandomWorld) -> RandomWorld:
-    """The world without repulsive obstacles that have entrance zones (see ``ZONE_JUMP``)."""
-    keep = [k for k, o in enumerate(world.obstacles) if o.is_attractive or not o.entrance_zones]
-    return dataclasses.replace(world, obstacles=tuple(world.obstacles[k] for k in keep),
-                               obstacle_recipes=tuple(world.obstacle_recipes[k] for k in keep))
-
-
 def _world(params: WorldParameters, cache: Path) -> RandomWorld:
     world = random_world(params, cache)
     lim = world.robot.limited
@@ -142,19 +135,10 @@ def test_limits_velocity_and_finiteness(method: str, params: WorldParameters,
 
 
 # ---------------------------------------------------------------------------- clearance
-FIRST_ORDER = (
-    "BUG: the clearance is kept to first order only. ObstacleAvoidanceTask gives rows to pairs "
-    "closer than d_i and predicts d + J_d qdot dt; one tick can move a point of a long snake "
-    "farther than d_i - d_s (a pair with no row penetrates) or far enough that the linear "
-    "prediction is wrong by centimetres (a pair with a row penetrates). Neither is declared, "
-    "although qdot = 0 always keeps the clearance (static obstacles): nothing checks the step")
-
-
 @pytest.mark.parametrize("method", GUARDED)
-@pytest.mark.xfail(strict=True, reason=FIRST_ORDER + "; and repulsive obstacles with entrance "
-                   "zones jump (ZONE_JUMP, below)")
-# Known failures (campaign seed 0, scenarios 71 and 8; a CI find): exact and hqp penetrate a
-# shell / zoned sphere at tick 2-3, successive a sphere at tick 1, hqp an attractive sphere.
+# Failures before the step check (campaign seed 0, scenarios 71 and 8; a CI find): exact and
+# hqp penetrated a shell / zoned sphere at tick 2-3, successive a sphere at tick 1, hqp an
+# attractive sphere: the obstacle rows are first order and only cover pairs within d_i.
 @example(params=WorldParameters(seed=376378322, joints=31, plane="3d", obstacles=18,
                                 target="unreachable"))
 @example(params=WorldParameters(seed=1359923601, joints=31, plane="3d", obstacles=3,
@@ -165,7 +149,8 @@ FIRST_ORDER = (
 @_profile()
 def test_clearance_is_kept_unless_declared(method: str, params: WorldParameters,
                                            snake_cache: Path) -> None:
-    """No undeclared penetration at all from a clear start."""
+    """No undeclared penetration at all from a clear start (the step check scales a step
+    that would land too close; ``ControllerSettings.step_check``)."""
     world = _world(params, snake_cache)
     run = run_checked(world, method, STEPS)
     assert run.penetrations_feasible == 0, _describe(world, run)
@@ -180,16 +165,16 @@ def test_clearance_is_kept_at_moderate_speed(method: str, params: WorldParameter
 
     A point beyond joint k moves at most ``vmax dt sum_k r_k`` per tick, ``r_k`` the length
     of the chain after joint k; ``max_joint_velocity`` is lowered to make that d_m / 4, so
-    that the first-order obstacle rows are exact enough (see ``FIRST_ORDER``). Repulsive
-    obstacles with entrance zones are left out (``ZONE_JUMP``).
+    that the first-order obstacle rows are exact enough on their own: with the step check
+    off, no penetration goes undeclared.
     """
-    world = _without_zoned_repulsive(_world(params, snake_cache))
+    world = _world(params, snake_cache)
     lengths = np.array(world.spec.link_lengths)
     lever = float(np.sum(np.cumsum(lengths[::-1])))  # sum over joints of the chain after it
     dm = min((o.critical_distance for o in world.obstacles), default=0.05)
     vmax = min(world.settings.max_joint_velocity, 0.25 * dm / (world.settings.dt * lever))
-    world = dataclasses.replace(world, settings=dataclasses.replace(world.settings,
-                                                                    max_joint_velocity=vmax))
+    world = dataclasses.replace(world, settings=dataclasses.replace(
+        world.settings, max_joint_velocity=vmax, step_check=False))
     run = run_checked(world, method, STEPS)
     assert run.velocity_violations == 0
     assert run.penetrations_feasible == 0, _describe(world, run)
@@ -202,12 +187,11 @@ def long_snake(snake_cache: Path) -> hk.RobotModel:
 
 
 @pytest.mark.parametrize("method", GUARDED)
-@pytest.mark.xfail(strict=True, reason=FIRST_ORDER)
 def test_fast_approach_from_beyond_the_influence_distance(long_snake: hk.RobotModel,
                                                           method: str) -> None:
-    """The tip of a stretched 5 m snake moves 0.3 m in one tick (dt 0.02 s, 2 rad/s) and
-    enters a sphere 0.15 m away (d_i = 0.1 m) on the first tick, undeclared."""
-    settings_ = hk.ControllerSettings(dt=0.02)
+    """The tip of a stretched 5 m snake would move 0.3 m in one tick (dt 0.02 s, 2 rad/s)
+    into a sphere 0.15 m away (beyond d_i = 0.1 m, so with no obstacle row): the step
+    check scales the step, and says so; without it the sphere is entered undeclared."""
     kin = hk.Kinematics(long_snake)
     kin.update(np.zeros(10))
     tip = kin.tip_position.copy()
@@ -216,17 +200,27 @@ def test_fast_approach_from_beyond_the_influence_distance(long_snake: hk.RobotMo
                          tip + np.array([0.0, 0.0, 0.3 + long_snake.segments.radius[-1] + gap]),
                          0.05, 0.1, radius=0.3)
     target = tip + np.array([0.0, 0.0, 1.5])  # straight through the sphere
-    controller = hk.Controller(long_snake, (sphere,), lambda t: (target, np.zeros(3)), method,
-                               settings_)
-    assert controller.check_start(np.zeros(10)).clearance[0] == pytest.approx(gap)
-    q = np.zeros(10)
-    declared = False
-    for k in range(10):
-        qdot, report = controller.step(q, k * settings_.dt)
-        if k > 0:
-            assert report.clearance[0] >= -1e-9 or declared, (k, report.clearance)
-        declared = report.clearance_infeasible or report.level_status.get("obstacles") == "infeasible"
-        q = controller.integrate(q, qdot)
+
+    def run(step_check: bool) -> tuple[np.ndarray, list[float]]:
+        settings_ = hk.ControllerSettings(dt=0.02, step_check=step_check)
+        controller = hk.Controller(long_snake, (sphere,), lambda t: (target, np.zeros(3)),
+                                   method, settings_)
+        assert controller.check_start(np.zeros(10)).clearance[0] == pytest.approx(gap)
+        q, clearance, scales = np.zeros(10), [], []
+        for k in range(10):
+            qdot, report = controller.step(q, k * settings_.dt)
+            clearance.append(report.clearance[0])
+            scales.append(report.step_scale)
+            q = controller.integrate(q, qdot)
+        return np.array(clearance), scales
+
+    clearance, scales = run(step_check=True)
+    assert scales[0] < 1.0  # the first step would have entered the sphere
+    # Never below d_m / 2, declared or not (at tick 1 the stretched chain cannot move its
+    # tip back along its axis at first order, and the obstacle level says so).
+    assert np.all(clearance >= 0.5 * sphere.critical_distance - 1e-9), clearance
+    unchecked, _ = run(step_check=False)
+    assert np.min(unchecked) < 0.0  # what the check prevents: first-order rows miss it
 
 
 # ------------------------------------------------------------------------------ baselines
@@ -236,43 +230,47 @@ def test_fast_approach_from_beyond_the_influence_distance(long_snake: hk.RobotMo
 @_profile(0.5)
 def test_baselines_declare_every_penetration(method: str, params: WorldParameters,
                                              snake_cache: Path) -> None:
-    """They ignore obstacles by design, so every penetration they cause must be declared.
-
-    Repulsive obstacles with entrance zones are left out (``ZONE_JUMP``).
-    """
-    world = _without_zoned_repulsive(_world(params, snake_cache))
+    """They ignore obstacles by design, so every penetration they cause must be declared."""
+    world = _world(params, snake_cache)
     run = run_checked(world, method, STEPS)
     assert run.penetrations_feasible == 0, _describe(world, run)
 
 
-ZONE_JUMP = (
-    "BUG: a repulsive obstacle with an entrance zone has a discontinuous clearance. "
-    "DistanceEngine._pair drops the parts of a link inside a zone (a link wholly inside has "
-    "clearance inf) and computes no rim distance for repulsive kinds (shell_rim_points and "
-    "_rim_pair serve attractive shells only), so a link that sits in the zone and inside the "
-    "obstacle and slides out of the zone jumps from inf to a penetration, unseen and undeclared")
-#: One zoned sphere (r = 0.30 m, zone r = 0.36 m centred on its surface) and a 16-joint 3D
-#: snake whose last link is in the zone: every solver leaves the zone into the sphere at
-#: tick 9-10 (clearance inf -> -0.08 .. -0.12 m).
+#: A repulsive obstacle with an entrance zone has a discontinuous clearance: the parts of a
+#: link inside the zone are not counted (a link wholly inside has clearance inf), so a link
+#: that sits in the zone and inside the obstacle, and slides out of the zone, jumps from inf
+#: to a penetration. No obstacle row sees it coming; the step check does. World: one zoned
+#: sphere (r = 0.30 m, zone r = 0.36 m centred on its surface) and a 16-joint 3D snake whose
+#: last link is in the zone; without the check every solver leaves the zone into the sphere
+#: at tick 9-10 (clearance inf -> -0.08 .. -0.12 m), undeclared.
 ZONE_WORLD = WorldParameters(seed=211, joints=16, plane="3d", obstacles=1, target="at_base")
 
 
 @pytest.mark.parametrize("method", SOLVERS)
-@pytest.mark.xfail(strict=True, reason=ZONE_JUMP)
 def test_leaving_an_entrance_zone_inside_the_obstacle_is_seen(method: str,
                                                                snake_cache: Path) -> None:
     world = random_world(ZONE_WORLD, snake_cache)
     assert world.obstacle_recipes == ("zoned_sphere",)
     run = run_checked(world, method, 12)
     assert run.penetrations_feasible == 0, _describe(world, run)
+    if method in GUARDED:
+        assert run.penetrations_declared == 0, _describe(world, run)
+    unchecked = dataclasses.replace(world, settings=dataclasses.replace(world.settings,
+                                                                        step_check=False))
+    assert run_checked(unchecked, method, 12).penetrations_feasible > 0
 
 
 # --------------------------------------------------------------------------- determinism
 @pytest.mark.parametrize("method", SOLVERS)
+@example(params=WorldParameters(seed=3002713, joints=30, plane="xz", obstacles=9,
+                                target="inside_obstacle"))
 @given(params=worlds)
 @_profile(0.25)
 def test_identical_inputs_give_identical_runs(method: str, params: WorldParameters,
-                                              snake_cache: Path) -> None:
+                                             snake_cache: Path) -> None:
+    """Bit-identical runs, except ``hqp`` to 1e-9: proxsuite's dense solver is not
+    bit-reproducible (the same inputs to a workspace with the same history give solutions
+    that differ by ~1e-13 from one process to another, seen on seed 3002713)."""
     first = run_checked(_world(params, snake_cache), method, STEPS)
     second = run_checked(random_world(params, snake_cache), method, STEPS)
-    assert first.same_as(second), f"{method}: {params}"
+    assert first.same_as(second, atol=1e-9 if method == "hqp" else 0.0), f"{method}: {params}"
