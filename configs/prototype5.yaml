@@ -31,3 +31,8 @@ controller:
   joint_limit_gain: 0.3
   max_joint_velocity: 2.0
   obstacle_gain: 3.0
+  # A partly active obstacle row takes only its share of its direction from the tip
+  # (ControllerSettings.activation_projector). With the default, full projector, link 2
+  # is held at d_i from the obstacle from t = 10 s on, joints 3-5 reach their limits and
+  # exact stays 1.5 m from the path to the end (README, Results).
+  activation_projector: weighted

@@ -63,6 +63,10 @@ class ControllerSettings:
         posture_gain: Gain [1/s] of an optional fourth level below the tip,
             ``qdot = -k (q - q_mid)`` on the limited joints (0 = off): the thesis's push to
             the centre, kept where it cannot disturb the three priorities.
+        activation_projector: ``full`` | ``weighted``, recursive solvers: what a partly
+            active row (0 < α < 1) takes from the levels below: its whole direction (the
+            exact projector; a link that has just entered d_i is held there) or the share
+            its damped increment achieves (``RecursiveSolver._step``).
         damping_epsilon, damping_max: Damped pseudo-inverse settings.
         qp_backend: Backend of ``hqp``.
     """
@@ -83,6 +87,7 @@ class ControllerSettings:
     joint_centering: Literal["off", "above_pose"] = "off"
     obstacle_guard: bool = True
     step_check: bool = True
+    activation_projector: Literal["full", "weighted"] = "full"
     damping_epsilon: float = 0.02
     damping_max: float = 0.02
     qp_backend: str = "proxsuite"
@@ -119,7 +124,8 @@ _NON_NEGATIVE = ("pose_gain", "joint_limit_gain", "obstacle_gain", "obstacle_dam
 SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_combine": ("stack", "sum"),
             "obstacle_rows": ("per_obstacle", "per_link"),
             "hqp_obstacle_rows": ("per_obstacle", "per_link"),
-            "joint_centering": ("off", "above_pose")}
+            "joint_centering": ("off", "above_pose"),
+            "activation_projector": ("full", "weighted")}
 
 
 @dataclass(frozen=True)
@@ -181,7 +187,8 @@ class Controller:
         s = self.settings
         options: dict[str, object] = {}
         if method in ("exact", "successive"):
-            options = {"epsilon": s.damping_epsilon, "max_damping": s.damping_max}
+            options = {"epsilon": s.damping_epsilon, "max_damping": s.damping_max,
+                       "activation_projector": s.activation_projector}
         elif method in INEQUALITY_METHODS:
             options = {"backend": s.qp_backend}
         self.solver = get_solver(method, **options)

@@ -40,6 +40,7 @@ The rules (:func:`run_checked`), after every step of the closed loop
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -430,6 +431,12 @@ def random_world(parameters: WorldParameters, cache_dir: str | Path) -> RandomWo
                 recipes.append(recipe)
                 break
     settings = _random_settings(rng) if p.vary_settings else ControllerSettings()
+    if p.vary_settings:
+        # A stream of its own, so that the worlds drawn before this setting existed
+        # (campaign seeds, hypothesis examples) stay the same.
+        extra = np.random.default_rng(np.random.SeedSequence([p.seed, 1]))
+        settings = dataclasses.replace(
+            settings, activation_projector="weighted" if extra.random() < 0.3 else "full")
     axes = (0, 2) if p.plane == "xz" else (0, 1, 2)
     pose_task = PoseTask(axes, settings.pose_gain)
     target = _target(rng, p.target, kin, robot, spec, obstacles, p.plane)

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import hyperik_pin as hk
 from hyperik_pin import Controller, ControllerSettings, Level, StackProblem, get_solver
 from hyperik_pin.solvers.linalg import damped_pinv
 from hyperik_pin.tasks import JointLimitTask, PoseTask
@@ -456,3 +457,65 @@ def test_solvers_reduce_the_tip_error(make_random_snake, random_q, method: str, 
         ctl.kinematics.update(q + 1e-3 * qdot)
         after = float(np.linalg.norm(target[list(axes)] - ctl.kinematics.tip_position[list(axes)]))
         assert after < before
+
+
+# ------------------------------------------------------- activation_projector="weighted"
+@pytest.mark.parametrize("method", ["exact", "successive"])
+@pytest.mark.parametrize("seed", range(8))
+def test_weighted_projector_is_the_exact_one_for_fully_active_rows(method: str,
+                                                                   seed: int) -> None:
+    rng = np.random.default_rng(50_000 + seed)
+    n, levels = _random_stack(rng, conflict=bool(seed % 2))
+    full = get_solver(method).solve(_unbounded(n, levels)).qdot
+    weighted = get_solver(method, activation_projector="weighted").solve(
+        _unbounded(n, levels)).qdot
+    np.testing.assert_allclose(weighted, full, rtol=0, atol=1e-12)
+
+
+def _row_fading_stack(rng: np.random.Generator, alpha: float) -> tuple[int, tuple[Level, ...]]:
+    """Level 1: one row with activation alpha that conflicts with level 2 (the tip)."""
+    n = 6
+    row = rng.normal(size=(1, n))
+    tip = np.vstack([row[0] + 0.1 * rng.normal(size=n), rng.normal(size=n)])
+    return n, (Level.from_equalities("obstacles", row, np.array([0.0]), np.array([alpha])),
+               Level.from_equalities("pose", tip, np.array([1.0, -0.5])))
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+@pytest.mark.parametrize("seed", range(5))
+def test_weighted_row_fades_out_continuously(method: str, seed: int) -> None:
+    """As a row's activation goes to 0, ``weighted`` tends to the solution without the
+    row; ``full`` does not (the row keeps its whole direction from the tip: a link that
+    has just entered the influence distance is held there)."""
+    rng = np.random.default_rng(60_000 + seed)
+    n, levels = _row_fading_stack(rng, 1e-4)
+    without = get_solver(method).solve(_unbounded(n, levels[1:])).qdot
+    weighted = get_solver(method, activation_projector="weighted").solve(
+        _unbounded(n, levels)).qdot
+    full = get_solver(method).solve(_unbounded(n, levels)).qdot
+    scale = float(np.linalg.norm(without))
+    assert np.linalg.norm(weighted - without) < 1e-3 * scale
+    assert np.linalg.norm(full - without) > 1e-2 * scale
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+@pytest.mark.parametrize("seed", range(8))
+def test_weighted_keeps_a_fully_active_top_level(method: str, seed: int) -> None:
+    """Partly active rows below do not disturb a fully active level above them."""
+    rng = np.random.default_rng(70_000 + seed)
+    n, levels = _draw(rng, _top_is_well_conditioned, conflict=bool(seed % 2))
+    eq = levels[1].equalities
+    partial = Level.from_equalities(levels[1].name, eq.matrix, eq.target,
+                                    rng.uniform(0.0, 0.05, eq.rows))
+    levels = (levels[0], partial, *levels[2:])
+    solver = get_solver(method, activation_projector="weighted")
+    a1, _ = _weighted(levels[0])
+    alone = solver.solve(_unbounded(n, levels[:1])).qdot
+    full = solver.solve(_unbounded(n, levels)).qdot
+    scale = max(1.0, float(np.linalg.norm(a1 @ alone)))
+    np.testing.assert_allclose(a1 @ full, a1 @ alone, rtol=0, atol=1e-9 * scale)
+
+
+def test_unknown_activation_projector_is_refused() -> None:
+    with pytest.raises(hk.SolverError, match="activation_projector must be 'full' or 'weighted'"):
+        get_solver("exact", activation_projector="half")

@@ -93,3 +93,18 @@ def test_summary_names_every_obstacle() -> None:
     assert summary["steps"] == STEPS
     for name, value in summary["clearance_min_m"].items():
         assert value == pytest.approx(float(np.min(run.clearance[:, run.obstacle_names.index(name)])))
+
+
+def test_prototype_exact_is_not_held_at_the_influence_distance() -> None:
+    """With ``activation_projector: weighted`` (the shipped config) exact gets the arm
+    past the obstacle: back on the path by t = 25 s, clear of the obstacle and inside the
+    limits; with the full projector link 2 is held at d_i and the tip is lost."""
+    scenario = _scenario("prototype5")
+    assert scenario.settings.activation_projector == "weighted"
+    run = hk.run_scenario(scenario, "exact", max_steps=2500)
+    assert run.ee_error[-1] < 0.01
+    assert np.min(run.clearance) >= 0.0
+    assert np.all(run.q <= run.joint_upper) and np.all(run.q >= run.joint_lower)
+    held = hk.run_scenario(scenario, "exact", max_steps=2500, activation_projector="full")
+    assert held.ee_error[-1] > 0.5
+    assert np.min(held.clearance[:, 0]) >= 0.1 - 1e-3  # link 2 never gets inside d_i

@@ -12,7 +12,13 @@ r"""The thesis's recursive task-priority solvers, ``exact`` (3.20-3.21) and ``su
     \dot q = \sum_k \Big(\prod_{j<k} N_j\Big) J_k^{\#}\dot x_k,\qquad N_j = I - J_j^{\#}J_j
 
 Rows are scaled by their activation before inversion; the damped inverse makes a row
-with small activation fade out continuously.
+with small activation fade out continuously. The projector passed to the levels below is
+the exact one of the rank-truncated SVD (``activation_projector="full"``): a row takes its
+whole direction from them as soon as its activation is non-zero. With ``"weighted"`` a
+partly active row takes only the share its damped increment achieves (see
+:meth:`RecursiveSolver._step`), which lets the levels below move a link that has just
+entered an obstacle's influence distance (the prototype's local minimum); lower levels
+then disturb partly active rows by design.
 
 The joint-limit level (the problem's velocity bounds) is enforced by saturation in the
 null space: the stack is solved, the joint that most exceeds its bound is fixed at it
@@ -33,9 +39,10 @@ from typing import Literal
 
 import numpy as np
 
+from ..exceptions import SolverError
 from ..stack import FloatArray, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
-from .linalg import damped_pinv, truncated_pinv
+from .linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
 from .registry import register_solver
 
 
@@ -58,13 +65,20 @@ class RecursiveSolver(Solver):
         infeasible_tolerance: Violation [m/s or rad/s] left after the passes above which the
             level is reported ``infeasible`` (below it, ``degraded``: a damped row met
             almost exactly).
+        activation_projector: ``"full"`` (default) or ``"weighted"``: what a partly active
+            row removes from the levels below (see :meth:`_step`).
     """
 
     variant: Literal["exact", "successive"] = "exact"
 
     def __init__(self, epsilon: float = 0.02, max_damping: float = 0.02,
                  max_saturation_passes: int = 64, max_inequality_passes: int = 8,
-                 inequality_tolerance: float = 1e-9, infeasible_tolerance: float = 1e-3) -> None:
+                 inequality_tolerance: float = 1e-9, infeasible_tolerance: float = 1e-3,
+                 activation_projector: Literal["full", "weighted"] = "full") -> None:
+        if activation_projector not in ("full", "weighted"):
+            raise SolverError(f"activation_projector must be 'full' or 'weighted', got "
+                             f"{activation_projector!r}")
+        self.weighted = activation_projector == "weighted"
         self.epsilon = epsilon
         self.max_damping = max_damping
         self.max_saturation_passes = max_saturation_passes
@@ -120,13 +134,15 @@ class RecursiveSolver(Solver):
             eq = level.equalities
             a = eq.activation[:, None] * eq.matrix
             b = eq.activation * eq.target
+            weights = eq.activation
             if np.any(active[k]):
                 a = np.vstack([a, level.inequalities.matrix[active[k]]])
                 b = np.concatenate([b, values[k][active[k]]])
+                weights = np.concatenate([weights, np.ones(int(np.count_nonzero(active[k])))])
             if a.shape[0] == 0:
                 diags.append((0, 0.0, 0.0))
                 continue
-            qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper)
+            qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper, weights)
             passes += used
             diags.append(diag)
         return qdot, diags, passes
@@ -161,22 +177,64 @@ class RecursiveSolver(Solver):
                                        damp, residual, status, passes, 0.0))
         return Solution(qdot, tuple(reports), saturated)
 
-    def _step(self, a: FloatArray, b: FloatArray, qdot: FloatArray,
-              proj: FloatArray) -> tuple[FloatArray, FloatArray, tuple[int, float, float]]:
-        """The level's increment (in the null space of the levels above) and new projector."""
+    def _step(self, a: FloatArray, b: FloatArray, qdot: FloatArray, proj: FloatArray,
+              weights: FloatArray) -> tuple[FloatArray, FloatArray, tuple[int, float, float]]:
+        """The level's increment (in the null space of the levels above) and new projector.
+
+        ``weights`` are the rows' activations h. The increment solves the rows scaled by h
+        with the damped inverse, so a row with h well below the damping threshold ε
+        achieves only about h²/(h² + ε²) of its target. With ``activation_projector=
+        "weighted"`` the projector takes the same share of the row's direction from the
+        levels below, ``W = diag(h² / (h² + ε²))`` (see :meth:`_weighted_projector`; 1 for
+        a fully active row: the exact projector). With ``"full"`` a row that has just
+        become active (h ≈ 0) already takes its whole direction from the levels below
+        while doing nothing with it: a link entering the influence distance is held there.
+        """
         n = qdot.shape[0]
+        share = weights ** 2 / (weights ** 2 + self.epsilon ** 2)
+        partial = self.weighted and bool(np.any((weights > 0.0) & (share < 1.0 - 1e-3)))
         if self.variant == "exact":
             ap = a @ proj
             inv = self._pinv(ap)
-            # N_k = N_{k-1} - (J_k N_{k-1})^+ (J_k N_{k-1}), with the exact projector.
-            return inv.matrix @ (b - a @ qdot), proj - inv.row_projector @ proj, (
+            # N_k = N_{k-1} - (J_k N_{k-1})^+ W (J_k N_{k-1}).
+            removed = (self._weighted_projector(a, weights, share, proj) if partial
+                       else inv.row_projector @ proj)
+            return inv.matrix @ (b - a @ qdot), proj - removed, (
                 inv.rank, inv.sigma_min, inv.damping)
         inv = self._pinv(a)
-        return proj @ (inv.matrix @ b), proj @ (np.eye(n) - inv.row_projector), (
+        removed = (self._weighted_projector(a, weights, share, np.eye(n)) if partial
+                   else inv.row_projector)
+        return proj @ (inv.matrix @ b), proj @ (np.eye(n) - removed), (
             inv.rank, inv.sigma_min, inv.damping)
 
+    @staticmethod
+    def _weighted_projector(a: FloatArray, weights: FloatArray, share: FloatArray,
+                            proj: FloatArray) -> FloatArray:
+        """``Σ w_i u_i u_iᵀ`` over the rows ``J_i N`` of ``a = diag(h) J`` (times ``N``).
+
+        The ``u_i`` are the rows made orthonormal in order of decreasing share (Gram-
+        Schmidt), so a fully active row removes its whole direction and a partly active
+        one only its share of what is left; with all shares 1 this is the exact projector.
+        Collinear rows (the escape row and the guard row of one pair) are harmless.
+        """
+        on = np.flatnonzero(weights > 0.0)
+        rows = (a[on] / weights[on, None]) @ proj
+        removed = np.zeros((proj.shape[1], proj.shape[1]))
+        basis: list[FloatArray] = []
+        for i in np.argsort(-share[on], kind="stable"):
+            u = rows[i].copy()
+            for e in basis:
+                u -= (e @ u) * e
+            norm = float(np.linalg.norm(u))
+            if norm <= max(1e-7 * float(np.linalg.norm(rows[i])), ABSOLUTE_RANK_TOLERANCE):
+                continue
+            u /= norm
+            basis.append(u)
+            removed += share[on][i] * np.outer(u, u)
+        return removed @ proj
+
     def _level(self, a: FloatArray, b: FloatArray, qdot: FloatArray, proj: FloatArray,
-               lower: FloatArray, upper: FloatArray
+               lower: FloatArray, upper: FloatArray, weights: FloatArray
                ) -> tuple[FloatArray, FloatArray, tuple[int, float, float], int]:
         """One level with saturation in the null space (SNS) and task scaling.
 
@@ -202,7 +260,7 @@ class RecursiveSolver(Solver):
                 sat_inv = truncated_pinv(sp)
                 start = qdot + sat_inv @ (np.array(sat_values) - sel @ qdot)
                 p = p - sat_inv @ sp
-            delta, new_proj, diag = self._step(a, b, start, p)
+            delta, new_proj, diag = self._step(a, b, start, p, weights)
             candidate = start + delta
             over = np.maximum(candidate - upper, lower - candidate)
             over[sat_rows] = -np.inf
