@@ -4,7 +4,7 @@
 
 Runs ``hyperik run CONFIG --method M --json`` for every pair and prints a Markdown table
 (max / final / RMS tip error, max joint-limit violation, minimum clearance per obstacle,
-steps declared infeasible, median step time).
+steps declared infeasible, steps the step check scaled, median step time).
 """
 
 from __future__ import annotations
@@ -37,15 +37,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print("| scenario | method | max error [mm] | final error [mm] | RMS error [mm] "
           "| limit violation [rad] | min clearance per obstacle [m] | infeasible steps "
-          "| median step [µs] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| scaled steps | median step [µs] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         clear = ", ".join(f"{k} {v:.3f}" for k, v in r["clearance_min_m"].items())  # type: ignore[union-attr]
         infeasible = r["infeasible_steps_per_level"].get("obstacles", 0)  # type: ignore[union-attr]
         print(f"| {r['scenario']} | {r['method']} | {1e3 * r['ee_error_max_m']:.3f} "  # type: ignore[operator]
               f"| {1e3 * r['ee_error_final_m']:.4f} | {1e3 * r['ee_error_rms_m']:.3f} "  # type: ignore[operator]
               f"| {r['joint_limit_violation_max_rad']:.1e} | {clear} | {infeasible} "
-              f"| {r['step_time_median_us']:.0f} |")
+              f"| {r['scaled_steps']} | {r['step_time_median_us']:.0f} |")
     return 0
 
 
