@@ -116,6 +116,8 @@ class Obstacle:
             rot = np.asarray(self.rotation, dtype=float)
             if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
                 raise ObstacleError(f"{where}: rotation must be a 3x3 rotation matrix")
+            object.__setattr__(self, "half_extents", h)  # lists from the Python API
+            object.__setattr__(self, "rotation", rot)
         if self.kind not in ("repulsive_sphere", "attractive_sphere", "half_space",
                              "repulsive_capsule", "repulsive_box"):
             raise ObstacleError(f"{where}: unknown kind {self.kind!r}")

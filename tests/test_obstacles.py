@@ -508,3 +508,29 @@ def test_closed_form_spheres_and_half_spaces_match_coal(seed: int) -> None:
                 np.testing.assert_allclose(pairs.link_points[k, link], p_link, atol=1e-6)
                 np.testing.assert_allclose(pairs.obstacle_points[k, link], p_obs, atol=1e-6)
                 np.testing.assert_allclose(pairs.normals[k, link], n, atol=1e-6)
+
+
+def test_pair_clearance_is_the_clearance_of_compute() -> None:
+    """The step check's per-pair query agrees with the batched one, kind by kind (coal's
+    GJK against the closed forms for the sphere and the half-space: 1e-6). Plain lists
+    are accepted for every vector argument."""
+    rng = np.random.default_rng(3)
+    obstacles = (
+        Obstacle("s", "repulsive_sphere", [0.3, 0.0, 0.2], 0.02, FAR, radius=0.2),
+        Obstacle("h", "half_space", [0.0, 0.0, -0.5], 0.02, FAR, normal=[0.0, 0.0, 1.0]),
+        Obstacle("c", "repulsive_capsule", [-0.4, 0.1, 0.0], 0.02, FAR, radius=0.1,
+                 half_extents=[0.0, 0.0, 0.3]),
+        Obstacle("b", "repulsive_box", [0.0, -0.5, 0.4], 0.02, FAR,
+                 half_extents=[0.2, 0.1, 0.3]),
+        Obstacle("z", "repulsive_sphere", [0.0, 0.6, 0.0], 0.02, FAR, radius=0.3,
+                 entrance_zones=(EntranceZone([0.0, 0.3, 0.0], 0.15),)),
+        Obstacle("k", "attractive_sphere", [0.0, 0.0, 0.0], 0.02, FAR, radius=3.0),
+    )
+    engine = DistanceEngine(obstacles, np.full(6, 0.01))
+    starts = rng.uniform(-1, 1, (6, 3))
+    ends = starts + rng.normal(scale=0.3, size=(6, 3))
+    pairs = engine.compute(starts, ends)
+    for k in range(len(obstacles)):
+        for link in range(6):
+            assert engine.pair_clearance(k, link, starts[link], ends[link]) == pytest.approx(
+                pairs.clearance[k, link], abs=1e-6), (obstacles[k].name, link)
