@@ -274,3 +274,27 @@ def test_identical_inputs_give_identical_runs(method: str, params: WorldParamete
     first = run_checked(_world(params, snake_cache), method, STEPS)
     second = run_checked(random_world(params, snake_cache), method, STEPS)
     assert first.same_as(second, atol=1e-9 if method == "hqp" else 0.0), f"{method}: {params}"
+
+
+# ------------------------------------------------------------------------- step check
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_the_kept_landing_is_what_a_fresh_tick_computes(method: str, snake_cache: Path) -> None:
+    """The step check leaves the kinematics and distances where the step lands, and the
+    next tick at that q reuses them: the same as recomputing them (bit-identical
+    distances; q̇ bit-identical for exact, to 1e-9 for hqp, whose proxsuite solve is not
+    bit-reproducible, see test_identical_inputs_give_identical_runs)."""
+    world = random_world(WorldParameters(seed=5, joints=12, plane="3d", obstacles=12,
+                                         target="inside_obstacle"), snake_cache)
+    reused, fresh = world.controller(method), world.controller(method)
+    q = world.q0.copy()
+    hits = 0
+    for k in range(25):
+        hits += reused._landed is not None and np.array_equal(q, reused._landed[0])
+        fresh._landed = None
+        qdot, report = reused.step(q, k * world.settings.dt)
+        qdot_fresh, report_fresh = fresh.step(q, k * world.settings.dt)
+        np.testing.assert_allclose(qdot, qdot_fresh, rtol=0,
+                                   atol=1e-9 if method == "hqp" else 0.0)
+        np.testing.assert_array_equal(report.clearance, report_fresh.clearance)
+        q = reused.integrate(q, qdot)
+    assert hits >= 20
