@@ -115,6 +115,7 @@ class Kinematics:
         self._pin = pin
         self.robot = robot
         self.data = robot.model.createData()
+        self._probe_data = robot.model.createData()
         segs = robot.segments
         self._seg_joints = [int(j) for j in segs.joint_ids]
         self.q: FloatArray = np.zeros(robot.nv)
@@ -168,7 +169,7 @@ class Kinematics:
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]
         else:
             pin = self._pin
-            data = self.robot.model.createData()
+            data = self._probe_data  # a second Data: this object's state stays at self.q
             pin.forwardKinematics(self.robot.model, data, np.asarray(q, dtype=float))
             rotations = np.array([data.oMi[j].rotation for j in self._seg_joints])
             translations = np.array([data.oMi[j].translation for j in self._seg_joints])

@@ -460,16 +460,25 @@ def test_solvers_reduce_the_tip_error(make_random_snake, random_q, method: str, 
 
 
 # ------------------------------------------------------- activation_projector="weighted"
-@pytest.mark.parametrize("method", ["exact", "successive"])
 @pytest.mark.parametrize("seed", range(8))
-def test_weighted_projector_is_the_exact_one_for_fully_active_rows(method: str,
-                                                                   seed: int) -> None:
+def test_weighted_projector_with_full_shares_is_the_exact_projector(seed: int) -> None:
+    """The Gram-Schmidt projector itself (not the gate around it) with every share 1 is
+    the orthogonal projector onto the rows' span, also with collinear rows (the escape
+    and guard rows of one pair) and inside a null space."""
+    from hyperik_pin.solvers.linalg import truncated_pinv
+    from hyperik_pin.solvers.recursive import RecursiveSolver
+
     rng = np.random.default_rng(50_000 + seed)
-    n, levels = _random_stack(rng, conflict=bool(seed % 2))
-    full = get_solver(method).solve(_unbounded(n, levels)).qdot
-    weighted = get_solver(method, activation_projector="weighted").solve(
-        _unbounded(n, levels)).qdot
-    np.testing.assert_allclose(weighted, full, rtol=0, atol=1e-12)
+    n, m = int(rng.integers(5, 20)), int(rng.integers(1, 5))
+    rows = rng.normal(size=(m, n))
+    rows = np.vstack([rows, 2.0 * rows[:1]])  # a collinear pair
+    basis = np.linalg.qr(rng.normal(size=(n, n - 1)))[0]
+    proj = basis @ basis.T  # a null space left by a level above
+    weights = rng.uniform(0.3, 1.0, m + 1)
+    removed = RecursiveSolver._weighted_projector(weights[:, None] * rows, weights,
+                                                  np.ones(m + 1), proj)
+    jn = rows @ proj
+    np.testing.assert_allclose(removed, truncated_pinv(jn) @ jn @ proj, atol=1e-10)
 
 
 def _row_fading_stack(rng: np.random.Generator, alpha: float) -> tuple[int, tuple[Level, ...]]:

@@ -191,8 +191,10 @@ class RecursiveSolver(Solver):
         while doing nothing with it: a link entering the influence distance is held there.
         """
         n = qdot.shape[0]
-        share = weights ** 2 / (weights ** 2 + self.epsilon ** 2)
-        partial = self.weighted and bool(np.any((weights > 0.0) & (share < 1.0 - 1e-3)))
+        partial = False
+        if self.weighted:
+            share = weights ** 2 / (weights ** 2 + self.epsilon ** 2)
+            partial = bool(np.any((weights > 0.0) & (share < 1.0 - 1e-3)))
         if self.variant == "exact":
             ap = a @ proj
             inv = self._pinv(ap)
