@@ -240,6 +240,8 @@ class PairDistances:
         link_points: Critical point on each link [m], shape (O, L, 3).
         obstacle_points: Matching point on the obstacle [m], shape (O, L, 3).
         normals: Unit direction increasing the clearance, shape (O, L, 3).
+            The three are filled for the near pairs and for each obstacle's nearest
+            link; elsewhere they are zero (only the clearance of a far pair is computed).
         near: Pairs within the influence distance that went to the narrow phase, (O, L).
     """
 
@@ -316,6 +318,7 @@ class DistanceEngine:
                                  for i in range(len(obstacles))], dtype=bool).reshape(-1)
         self._round_closed = self._closed[self._round]
         self._round_radii = np.array([obstacles[i].bounding_radius() for i in self._round])
+        self._round_closed_rows = np.flatnonzero(self._round_closed)
         self._planes = np.array([i for i, kd in enumerate(kinds) if kd == "half_space"], dtype=int)
         self._plane_points = np.array([obstacles[i].center for i in self._planes]).reshape(-1, 3)
         self._plane_normals = np.array([obstacles[i].normal for i in self._planes]).reshape(-1, 3)
@@ -539,19 +542,21 @@ class DistanceEngine:
         if self._round.size:
             v = ends - starts
             vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
-            w = self._round_centers[:, None, :] - starts[None]  # (S, L, 3)
+            centers = self._round_centers
+            w = centers[:, None, :] - starts[None]  # (S, L, 3)
             t = np.clip(np.einsum("sli,li->sl", w, v) / vv, 0.0, 1.0)
-            closest = starts[None] + t[..., None] * v[None]
-            offset = closest - self._round_centers[:, None, :]
-            dist = np.linalg.norm(offset, axis=2)
-            clearance[self._round] = dist - self._round_radii[:, None] - r[None]
-            if np.any(self._round_closed):  # spheres: p_0 = c_s - r n, p_obs = c + R n
-                k = self._round[self._round_closed]
-                n = _unit_rows(offset[self._round_closed].reshape(-1, 3)).reshape(-1, n_links, 3)
-                normals[k] = n
-                link_pts[k] = closest[self._round_closed] - r[None, :, None] * n
-                obs_pts[k] = (self._round_centers[self._round_closed, None, :]
-                              + self._round_radii[self._round_closed, None, None] * n)
+            offset = t[..., None] * v[None] - w  # closest point on the link - centre
+            clear = (np.sqrt(np.einsum("sli,sli->sl", offset, offset))
+                     - self._round_radii[:, None] - r[None])
+            clearance[self._round] = clear
+            rows = self._round_closed_rows
+            if rows.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
+                s, link = self._needed(clear[rows], self._round[rows])
+                k, s = self._round[rows[s]], rows[s]
+                n = _unit_rows(offset[s, link])
+                normals[k, link] = n
+                link_pts[k, link] = centers[s] + offset[s, link] - r[link, None] * n
+                obs_pts[k, link] = centers[s] + self._round_radii[s, None] * n
         if self._planes.size:
             rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
             rel1 = ends[None] - self._plane_points[:, None, :]
@@ -559,14 +564,16 @@ class DistanceEngine:
             h1 = np.einsum("pli,pi->pl", rel1, self._plane_normals)
             clearance[self._planes] = np.minimum(h0, h1) - r[None]
             closed = self._closed[self._planes]
-            if np.any(closed):  # the lower end point; ties go to the start of the link
-                k = self._planes[closed]
-                lower = np.where((h1 < h0)[closed, :, None], ends[None], starts[None])
-                n = self._plane_normals[closed, None, :]
-                height = np.minimum(h0, h1)[closed, :, None]
-                normals[k] = np.broadcast_to(n, lower.shape)
-                link_pts[k] = lower - r[None, :, None] * n
-                obs_pts[k] = lower - height * n
+            if closed.any():  # the lower end point; ties go to the start of the link
+                rows = np.flatnonzero(closed)
+                s, link = self._needed(clearance[self._planes[rows]], self._planes[rows])
+                k, rows = self._planes[rows[s]], rows[s]
+                lo0, lo1 = h0[rows, link], h1[rows, link]
+                lower = np.where((lo1 < lo0)[:, None], ends[link], starts[link])
+                n = self._plane_normals[rows]
+                normals[k, link] = n
+                link_pts[k, link] = lower - r[link, None] * n
+                obs_pts[k, link] = lower - np.minimum(lo0, lo1)[:, None] * n
         for k in self._multi_zone_shells:  # rare: per-link reference path
             clearance[k] = -np.inf
         clearance[self.excluded] = np.inf
@@ -585,6 +592,17 @@ class DistanceEngine:
             link_pts[k, link], obs_pts[k, link], normals[k, link] = result[1], result[2], result[3]
         near = clearance < self._influence[:, None]
         return PairDistances(clearance, link_pts, obs_pts, normals, near)
+
+    def _needed(self, clearance: FloatArray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, link) of the pairs of obstacles ``k`` (``clearance``: one row each) whose
+        critical points are wanted: those within the influence distance and each
+        obstacle's nearest link, excluded pairs not counted. Far pairs keep zero points:
+        their cost grows with the near pairs, not with all pairs."""
+        clear = np.where(self.excluded[k], np.inf, clearance)
+        need = clear < self._influence[k, None]
+        if clear.shape[1]:
+            need[np.arange(k.size), np.argmin(clear, axis=1)] = True
+        return np.nonzero(need)
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

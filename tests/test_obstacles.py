@@ -534,3 +534,36 @@ def test_pair_clearance_is_the_clearance_of_compute() -> None:
         for link in range(6):
             assert engine.pair_clearance(k, link, starts[link], ends[link]) == pytest.approx(
                 pairs.clearance[k, link], abs=1e-6), (obstacles[k].name, link)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_every_obstacle_has_its_critical_pair_and_near_pairs_their_points(seed: int) -> None:
+    """Points and normals are only computed for pairs within d_i and for each obstacle's
+    nearest link: every obstacle's critical pair (what reports and per-obstacle rows use)
+    must be among them, consistent with its clearance, whatever the distance."""
+    rng = np.random.default_rng(300 + seed)
+    obstacles = tuple(
+        Obstacle(f"s{k}", "repulsive_sphere", rng.uniform(-2, 2, 3), 0.02, 0.1,
+                 radius=float(rng.uniform(0.05, 0.4)),
+                 excluded_links=(0,) if k == 0 else ()) for k in range(5)) + tuple(
+        Obstacle(f"h{k}", "half_space", rng.uniform(-2, 2, 3), 0.02, 0.1,
+                 normal=rng.normal(size=3)) for k in range(2))
+    radius = np.full(12, 0.01)
+    engine = DistanceEngine(obstacles, radius)
+    starts = np.cumsum(rng.normal(scale=0.3, size=(12, 3)), axis=0)
+    ends = np.vstack([starts[1:], starts[-1] + rng.normal(scale=0.3, size=3)])
+    pairs = engine.compute(starts, ends)
+    state = ObstacleState.from_pairs(pairs)
+    assert state.critical_link[0] != 0  # excluded link never critical
+    for k, obstacle in enumerate(obstacles):
+        link = int(state.critical_link[k])
+        expected = (sphere_clearance(starts[link], ends[link], obstacle.center, obstacle.radius,
+                                     0.01) if obstacle.kind == "repulsive_sphere"
+                    else half_space_clearance(starts[link], ends[link], obstacle.center,
+                                              obstacle.normal, 0.01))
+        assert state.clearance[k] == pytest.approx(expected, abs=1e-9)
+        assert np.linalg.norm(state.normal[k]) == pytest.approx(1.0, abs=1e-12)
+        gap = state.link_point[k] - state.obstacle_point[k]
+        assert gap @ state.normal[k] == pytest.approx(state.clearance[k], abs=1e-9)
+    for k, link in zip(*np.nonzero(pairs.near), strict=True):
+        assert np.linalg.norm(pairs.normals[k, link]) == pytest.approx(1.0, abs=1e-12)
