@@ -213,6 +213,8 @@ class Controller:
         self.scales_steps = s.step_check and (method in GUARDED_METHODS
                                               or method in INEQUALITY_METHODS)
         self._guard_floor = 0.5 * dm[:, None]
+        self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
+        self._near: tuple[np.ndarray, FloatArray, FloatArray] | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
         self._landed: tuple[FloatArray, ObstacleState] | None = None
 
@@ -274,19 +276,22 @@ class Controller:
         if not (np.all(np.isfinite(target_pos)) and np.all(np.isfinite(target_vel))):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
+        # J_d of every near pair: the first-order clearance check after the solve, and the
+        # per-link inequality rows (the same pairs in the same order)
+        self._near = self._clearance_rates(state)
+        near_jd = None if self._near is None else self._near[2]
         if self.uses_inequalities:
             obstacle_level = Level("obstacles", EqualityRows.empty(self.robot.nv),
-                                   self.obstacle_task.inequality_rows(kin, state))
+                                   self.obstacle_task.inequality_rows(kin, state, near_jd))
         else:
-            guard = (self.obstacle_guard_task.inequality_rows(kin, state)
+            guard = (self.obstacle_guard_task.inequality_rows(kin, state, near_jd)
                      if self.settings.obstacle_guard and self.method in GUARDED_METHODS
                      else InequalityRows.empty(self.robot.nv))
             obstacle_level = Level("obstacles", self.obstacle_task.equality_rows(kin, state),
                                    guard)
         pose = self.pose_task.equality_rows(kin, target_pos, target_vel)
         pose_level = Level("pose", pose, InequalityRows.empty(self.robot.nv))
-        mid = np.where(self.robot.limited, 0.5 * (np.nan_to_num(self.robot.lower)
-                                                  + np.nan_to_num(self.robot.upper)), kin.q)
+        mid = np.where(self.robot.limited, self._mid, kin.q)
         rest = -self.settings.joint_limit_gain * (kin.q - mid)
         levels = [obstacle_level, pose_level]
         if self.settings.joint_centering == "above_pose":
@@ -323,7 +328,7 @@ class Controller:
         tip = self.kinematics.tip_position.copy()
         err = float(np.linalg.norm(target_pos[axes] - tip[axes]))
         alpha = self.obstacle_task.activations(state)
-        predicted = self._clearance_rates(state)
+        predicted = self._near
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
@@ -426,4 +431,4 @@ class Controller:
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""
         q_next = np.asarray(q, dtype=float) + qdot * self.settings.dt
-        return np.clip(q_next, self.robot.lower, self.robot.upper)
+        return np.minimum(np.maximum(q_next, self.robot.lower), self.robot.upper)

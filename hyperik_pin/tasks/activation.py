@@ -19,9 +19,8 @@ def cosine_activation(distance: FloatArray, full: FloatArray | float,
         full: Distance of full activation (:math:`d_m`), broadcastable.
         zero: Distance of zero activation (:math:`d_i`), broadcastable, > ``full``.
     """
-    d = np.asarray(distance, dtype=float)
-    width = np.maximum(np.asarray(zero, dtype=float) - np.asarray(full, dtype=float), 1e-12)
-    s = np.clip((d - full) / width, 0.0, 1.0)
+    width = np.maximum(np.subtract(zero, full, dtype=float), 1e-12)
+    s = np.minimum(np.maximum(np.subtract(distance, full, dtype=float) / width, 0.0), 1.0)
     return 0.5 * (1.0 + np.cos(np.pi * s))
 
 

@@ -24,6 +24,7 @@ chapter-2 baselines, and the position cap pulls back a joint measured past its l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -37,7 +38,7 @@ def _position_cap(q: FloatArray, limit: FloatArray, dt: float, toward: float) ->
     cap = (limit - q) / dt
     for _ in range(4):
         past = (q + cap * dt > limit) if toward < 0 else (q + cap * dt < limit)
-        if not np.any(past):
+        if not past.any():
             break
         cap = np.where(past, np.nextafter(cap, toward), cap)
     return cap
@@ -78,27 +79,34 @@ class JointLimitTask:
     activation: Literal["smooth", "binary"] = "smooth"
     locked: FloatArray | None = None
 
-    def bounds(self, q: FloatArray, dt: float) -> JointVelocityBounds:
-        """Velocity bounds at ``q`` [rad] for a step of ``dt`` [s]."""
+    @cached_property
+    def _fixed(self) -> tuple[np.ndarray, FloatArray, FloatArray, FloatArray, FloatArray,
+                              FloatArray]:
+        """What does not change from tick to tick: (limited, finite lower and upper
+        limits, their middle, the activation band, 1.0 where limited)."""
         limited = np.isfinite(self.lower)
         lo_pos = np.where(limited, self.lower, 0.0)
         hi_pos = np.where(limited, self.upper, 0.0)
-        mid = 0.5 * (lo_pos + hi_pos)
         band = np.minimum(self.band, 0.5 * (hi_pos - lo_pos))
+        return (limited, lo_pos, hi_pos, 0.5 * (lo_pos + hi_pos), np.where(limited, band, 1.0),
+                limited.astype(float))
+
+    def bounds(self, q: FloatArray, dt: float) -> JointVelocityBounds:
+        """Velocity bounds at ``q`` [rad] for a step of ``dt`` [s]."""
+        limited, lo_pos, hi_pos, mid, band_safe, on = self._fixed
         act = cosine_activation if self.activation == "smooth" else binary_activation
-        band_safe = np.where(limited, band, 1.0)
-        h_up = np.where(limited, act(hi_pos - q, 0.0, band_safe), 0.0)
-        h_lo = np.where(limited, act(q - lo_pos, 0.0, band_safe), 0.0)
-        push = -self.gain * (q - mid)
+        h_up = act(hi_pos - q, 0.0, band_safe) * on  # finite values: exact zero where off
+        h_lo = act(q - lo_pos, 0.0, band_safe) * on
         vmax = self.max_velocity
         upper = (1.0 - h_up) * vmax
-        lower = -(1.0 - h_lo) * vmax
+        lower = (h_lo - 1.0) * vmax
         # Never step past a limit (Euler step q + qdot dt, eq. 2.3).
         upper = np.where(limited, np.minimum(upper, _position_cap(q, hi_pos, dt, -np.inf)), upper)
         lower = np.where(limited, np.maximum(lower, _position_cap(q, lo_pos, dt, np.inf)), lower)
         # Narrow ranges or a start on the limit: keep lower <= upper, inside the range.
         crossed = lower > upper
-        if np.any(crossed):
+        if crossed.any():
+            push = -self.gain * (q - mid)
             meet = np.clip(push, (lo_pos - q) / dt, (hi_pos - q) / dt)
             lower = np.where(crossed, meet, lower)
             upper = np.where(crossed, meet, upper)

@@ -93,13 +93,20 @@ class ObstacleAvoidanceTask:
             return EqualityRows(row[None], target, np.ones(1))
         return EqualityRows(jd, escape, alpha)
 
-    def inequality_rows(self, kin: Kinematics, state: ObstacleState) -> InequalityRows:
-        """Velocity-damper rows :math:`\\dot d \\ge -\\xi (d - d_s)/(d_i - d_s)`."""
+    def inequality_rows(self, kin: Kinematics, state: ObstacleState,
+                        near_jacobians: FloatArray | None = None) -> InequalityRows:
+        """Velocity-damper rows :math:`\\dot d \\ge -\\xi (d - d_s)/(d_i - d_s)`.
+
+        ``near_jacobians``: the reduced Jacobians of the near pairs (``state.pairs.near``
+        in ``np.nonzero`` order) when the caller has them; used for ``per_link`` rows,
+        which are exactly those pairs.
+        """
         n = kin.robot.nv
         obs, links, dist, points, normals = self._active_pairs(state)
         if obs.size == 0:
             return InequalityRows.empty(n)
         ds, di = self.safety_distance[obs], self.influence_distance[obs]
-        jd = self.reduced_jacobians(kin, links, points, normals)
+        jd = (near_jacobians if near_jacobians is not None and self.rows == "per_link"
+              else self.reduced_jacobians(kin, links, points, normals))
         lower = -self.damper_gain * (dist - ds) / (di - ds)
         return InequalityRows(jd, lower, np.full(obs.size, np.inf))
