@@ -68,10 +68,11 @@ def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
         lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2)
     else:
         lam2 = 0.0
-    denom = s * s + lam2
     tiny = max(rank_tolerance * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
-    inv_s = np.where((s > tiny) & (denom > 0), s / np.where(denom > 0, denom, 1.0), 0.0)
-    rank = int(np.count_nonzero(s > tiny))
+    rank = int(np.count_nonzero(s > tiny))  # a prefix: LAPACK sorts s descending
+    inv_s = np.zeros_like(s)
+    kept = s[:rank]
+    inv_s[:rank] = kept / (kept * kept + lam2)  # > 0: kept > tiny > 0
     vr = vt[:rank]
     return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)),
                          vr.T @ vr)

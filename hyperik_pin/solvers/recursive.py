@@ -34,6 +34,7 @@ solved again. A level whose inequalities stay violated is reported ``infeasible`
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Literal
 
@@ -44,6 +45,11 @@ from ..stack import FloatArray, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
 from .linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
 from .registry import register_solver
+
+
+def _norm(v: FloatArray) -> float:
+    """Euclidean norm of a vector (what ``np.linalg.norm`` computes, without its checks)."""
+    return math.sqrt(float(v @ v))
 
 
 def level_status(residual: float, target_norm: float, rows: int,
@@ -96,7 +102,7 @@ class RecursiveSolver(Solver):
         values = [np.zeros(lv.inequalities.rows) for lv in levels]
         passes = 0
         for _ in range(self.max_inequality_passes):
-            qdot, diags, used = self._solve_stack(problem, active, values)
+            qdot, diags, used, weighted = self._solve_stack(problem, active, values)
             passes += used
             added = False
             for k, level in enumerate(levels):
@@ -107,7 +113,7 @@ class RecursiveSolver(Solver):
                 below, above = ineq.lower - rate, rate - ineq.upper
                 violation = np.where(active[k], -np.inf, np.maximum(below, above))
                 new = violation > self.inequality_tolerance
-                if np.any(new):
+                if new.any():
                     active[k] |= new
                     values[k] = np.where(new, np.where(below > above, ineq.lower, ineq.upper),
                                          values[k])
@@ -115,27 +121,32 @@ class RecursiveSolver(Solver):
                     break  # the highest violated level first, then solve again
             if not added:
                 break
-        qdot = np.clip(qdot, problem.lower, problem.upper)  # rounding only
+        qdot = np.minimum(np.maximum(qdot, problem.lower), problem.upper)  # rounding only
         elapsed = time.perf_counter() - start
-        return self._report(problem, qdot, diags, active, passes, elapsed)
+        return self._report(problem, qdot, diags, weighted, active, passes, elapsed)
 
     def _solve_stack(self, problem: StackProblem, active: list[np.ndarray],
                      values: list[FloatArray]
-                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int]:
+                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int,
+                                list[tuple[FloatArray, FloatArray]]]:
+        """One pass down the stack: (qdot, per-level diagnostics, saturation passes, the
+        activation-weighted equality rows (A, b) of each level)."""
         n = problem.nv
         lower, upper = problem.lower, problem.upper
         # Level 1, the bounds: start from the bounded point nearest to zero; joints whose
         # bounds exclude zero (measured past a limit) are fixed there.
-        qdot = np.clip(np.zeros(n), lower, upper)
+        qdot = np.minimum(np.maximum(np.zeros(n), lower), upper)
         proj = np.diag((qdot == 0.0).astype(float))
         passes = 0
         diags: list[tuple[int, float, float]] = []
+        weighted: list[tuple[FloatArray, FloatArray]] = []
         for k, level in enumerate(problem.levels):
             eq = level.equalities
             a = eq.activation[:, None] * eq.matrix
             b = eq.activation * eq.target
+            weighted.append((a, b))
             weights = eq.activation
-            if np.any(active[k]):
+            if active[k].any():
                 a = np.vstack([a, level.inequalities.matrix[active[k]]])
                 b = np.concatenate([b, values[k][active[k]]])
                 weights = np.concatenate([weights, np.ones(int(np.count_nonzero(active[k])))])
@@ -145,11 +156,12 @@ class RecursiveSolver(Solver):
             qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper, weights)
             passes += used
             diags.append(diag)
-        return qdot, diags, passes
+        return qdot, diags, passes, weighted
 
     def _report(self, problem: StackProblem, qdot: FloatArray,
-                diags: list[tuple[int, float, float]], active: list[np.ndarray], passes: int,
-                elapsed: float) -> Solution:
+                diags: list[tuple[int, float, float]],
+                weighted: list[tuple[FloatArray, FloatArray]], active: list[np.ndarray],
+                passes: int, elapsed: float) -> Solution:
         n = problem.nv
         lower, upper = problem.lower, problem.upper
         saturated = (qdot >= upper - 1e-9) | (qdot <= lower + 1e-9)
@@ -157,16 +169,15 @@ class RecursiveSolver(Solver):
         reports = [LevelReport("joint_limits", finite, int(np.count_nonzero(saturated)),
                                n - int(np.count_nonzero(saturated)), 0.0, 0.0, 0.0, "ok",
                                passes, elapsed)]
-        for k, (level, (rank, smin, damp)) in enumerate(zip(problem.levels, diags, strict=True)):
+        for k, (level, (rank, smin, damp), (a, b)) in enumerate(
+                zip(problem.levels, diags, weighted, strict=True)):
             eq, ineq = level.equalities, level.inequalities
-            a = eq.activation[:, None] * eq.matrix
-            b = eq.activation * eq.target
-            residual = float(np.linalg.norm(a @ qdot - b)) if eq.rows else 0.0
-            status = level_status(residual, float(np.linalg.norm(b)), eq.rows + ineq.rows)
+            residual = _norm(a @ qdot - b) if eq.rows else 0.0
+            status = level_status(residual, _norm(b), eq.rows + ineq.rows)
             if ineq.rows:
                 rate = ineq.matrix @ qdot
                 excess = np.maximum(0.0, np.maximum(ineq.lower - rate, rate - ineq.upper))
-                slack = float(np.linalg.norm(excess))
+                slack = _norm(excess)
                 if slack > self.infeasible_tolerance:
                     status = "infeasible"
                 elif slack > self.inequality_tolerance and status == "ok":
@@ -265,7 +276,8 @@ class RecursiveSolver(Solver):
             delta, new_proj, diag = self._step(a, b, start, p, weights)
             candidate = start + delta
             over = np.maximum(candidate - upper, lower - candidate)
-            over[sat_rows] = -np.inf
+            if sat_rows:
+                over[sat_rows] = -np.inf
             worst = int(np.argmax(over))
             if over[worst] <= 1e-12 or used > self.max_saturation_passes:
                 break
@@ -279,10 +291,10 @@ class RecursiveSolver(Solver):
         over_hi = (candidate > upper + tol) & (step > tol)
         over_lo = (candidate < lower - tol) & (step < -tol)
         scale = 1.0
-        if np.any(over_hi):
+        if over_hi.any():
             scale = min(scale, float(np.min(np.maximum(upper - qdot, 0.0)[over_hi]
                                             / step[over_hi])))
-        if np.any(over_lo):
+        if over_lo.any():
             scale = min(scale, float(np.min(np.minimum(lower - qdot, 0.0)[over_lo]
                                             / step[over_lo])))
         return qdot + scale * step, new_proj, diag, used
