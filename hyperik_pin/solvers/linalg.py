@@ -43,17 +43,24 @@ class DampedInverse:
         rank: Number of singular values above ``rank_tolerance * sigma_max``.
         sigma_min: Smallest of the min(m, n) singular values (0 for an empty matrix).
         damping: λ used.
-        row_projector: Exact projector onto the row space, :math:`V_r V_r^T` (n, n), with
-            the rank-truncated (undamped) singular vectors. Null-space projectors are built
-            from it, never from the damped inverse, so that lower levels cannot disturb a
-            higher one even where the higher one is damped.
+        row_basis: Orthonormal basis of the row space, :math:`V_r^T` (rank, n): the
+            rank-truncated (undamped) right singular vectors. Null-space projectors are
+            built from it, never from the damped inverse, so that lower levels cannot
+            disturb a higher one even where the higher one is damped. Applied as
+            :math:`V_r (V_r^T N)`, it costs rank·n² instead of the n³ of a product with
+            the (n, n) projector.
     """
 
     matrix: FloatArray
     rank: int
     sigma_min: float
     damping: float
-    row_projector: FloatArray
+    row_basis: FloatArray
+
+    @property
+    def row_projector(self) -> FloatArray:
+        """Exact projector onto the row space, :math:`V_r V_r^T`, shape (n, n)."""
+        return self.row_basis.T @ self.row_basis
 
 
 def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
@@ -61,7 +68,7 @@ def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
     """Damped pseudo-inverse of ``a`` (m, n); see the module docstring."""
     m, n = a.shape
     if m == 0 or n == 0:
-        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((n, n)))
+        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n)))
     u, s, vt = np.linalg.svd(a, full_matrices=False)
     sigma_min = float(s[-1])
     if sigma_min < epsilon:
@@ -73,6 +80,5 @@ def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
     inv_s = np.zeros_like(s)
     kept = s[:rank]
     inv_s[:rank] = kept / (kept * kept + lam2)  # > 0: kept > tiny > 0
-    vr = vt[:rank]
     return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)),
-                         vr.T @ vr)
+                         vt[:rank])

@@ -210,15 +210,17 @@ class RecursiveSolver(Solver):
             ap = a @ proj
             inv = self._pinv(ap)
             # N_k = N_{k-1} - (J_k N_{k-1})^+ W (J_k N_{k-1}).
+            basis = inv.row_basis
             removed = (self._weighted_projector(a, weights, share, proj) if partial
-                       else inv.row_projector @ proj)
+                       else basis.T @ (basis @ proj))
             return inv.matrix @ (b - a @ qdot), proj - removed, (
                 inv.rank, inv.sigma_min, inv.damping)
         inv = self._pinv(a)
-        removed = (self._weighted_projector(a, weights, share, np.eye(n)) if partial
-                   else inv.row_projector)
-        return proj @ (inv.matrix @ b), proj @ (np.eye(n) - removed), (
-            inv.rank, inv.sigma_min, inv.damping)
+        if partial:
+            new_proj = proj @ (np.eye(n) - self._weighted_projector(a, weights, share, np.eye(n)))
+        else:  # N (I - V_r V_r^T)
+            new_proj = proj - (proj @ inv.row_basis.T) @ inv.row_basis
+        return proj @ (inv.matrix @ b), new_proj, (inv.rank, inv.sigma_min, inv.damping)
 
     @staticmethod
     def _weighted_projector(a: FloatArray, weights: FloatArray, share: FloatArray,
@@ -265,13 +267,11 @@ class RecursiveSolver(Solver):
             p = base_proj
             start = qdot
             if sat_rows:
-                sel = np.zeros((len(sat_rows), qdot.shape[0]))
-                sel[np.arange(len(sat_rows)), sat_rows] = 1.0
-                sp = sel @ p
+                sp = p[sat_rows]  # the saturated joints' rows of the identity, times N
                 # Undamped (truncated) inverse: a saturated joint must land on its bound
                 # exactly wherever the null space allows it.
                 sat_inv = truncated_pinv(sp)
-                start = qdot + sat_inv @ (np.array(sat_values) - sel @ qdot)
+                start = qdot + sat_inv @ (np.array(sat_values) - qdot[sat_rows])
                 p = p - sat_inv @ sp
             delta, new_proj, diag = self._step(a, b, start, p, weights)
             candidate = start + delta
