@@ -101,6 +101,45 @@ class SerialChainFK:
         return out
 
 
+class PlanarSegments:
+    r"""Link segments of a planar serial chain straight from the joint angles.
+
+    For a chain whose joints share one axis :math:`K` (:attr:`SerialChainFK.planar`),
+    :math:`R_k = R_1 (I + \sin\theta_k K + (1 - \cos\theta_k) K^2)` with
+    :math:`\theta = \mathrm{cumsum}(q)`, so every rotated vector :math:`R_k x` is
+    :math:`R_1 x + \sin\theta_k\,R_1 K x + (1 - \cos\theta_k) R_1 K^2 x`: the three
+    vectors are fixed, computed here once for the joint offsets and the segment end
+    points. A tick is then a dozen vector operations, without any 3x3 product.
+    """
+
+    def __init__(self, chain: SerialChainFK, seg_index: np.ndarray, start_local: FloatArray,
+                 end_local: FloatArray) -> None:
+        r1 = chain.placement[0, :3, :3]
+        maps = np.stack([r1, r1 @ chain.skew[0], r1 @ chain.skew2[0]])  # (3, 3, 3)
+        self.base = chain.placement[0, :3, 3].copy()
+        self.steps = np.einsum("bij,kj->bki", maps, chain.placement[1:, :3, 3])
+        self.starts = np.einsum("bij,lj->bli", maps, start_local)
+        self.ends = np.einsum("bij,lj->bli", maps, end_local)
+        self.seg_index = seg_index
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(starts, ends) of every segment, shapes (L, 3), at ``q``."""
+        theta = np.cumsum(q)
+        sin, vers = np.sin(theta)[:, None], 1.0 - np.cos(theta)[:, None]
+        a, b, c = self.steps
+        offsets = a + sin[:-1] * b + vers[:-1] * c  # R_{k-1} t_k, k = 2..n
+        origins = np.empty((theta.shape[0], 3))
+        origins[0] = self.base
+        np.cumsum(offsets, axis=0, out=origins[1:])
+        origins[1:] += self.base
+        j = self.seg_index
+        sj, vj, oj = sin[j], vers[j], origins[j]
+        a, b, c = self.starts
+        starts = oj + a + sj * b + vj * c
+        a, b, c = self.ends
+        return starts, oj + a + sj * b + vj * c
+
+
 class Kinematics:
     """Kinematic quantities at one configuration.
 
@@ -129,6 +168,9 @@ class Kinematics:
         self._translations = np.zeros((segs.count, 3))
         self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
+        self._planar = (PlanarSegments(self._chain, self._seg_index, segs.start_local,
+                                       segs.end_local)
+                        if self._chain is not None and self._chain.planar else None)
 
     def update(self, q: FloatArray) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,)."""
@@ -146,6 +188,9 @@ class Kinematics:
             (6, model.nv))
         # world-frame joint Jacobians, [v at the world origin; omega], (6, nv)
         self.joint_jacobian = np.reshape(data.J, (6, model.nv))
+        if self._planar is not None:
+            self.segment_start, self.segment_end = self._planar(self.q)
+            return
         if self._chain is not None:
             placements = self._chain.update(self.q)[self._seg_index]
             self._rotations = placements[:, :3, :3]
@@ -164,6 +209,8 @@ class Kinematics:
     def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Link segments (starts, ends), shapes (L, 3), at ``q``, without changing this
         object's state and without Jacobians (forward kinematics only)."""
+        if self._planar is not None:
+            return self._planar(np.asarray(q, dtype=float))
         if self._chain is not None:
             placements = self._chain.update(np.asarray(q, dtype=float))[self._seg_index]
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]

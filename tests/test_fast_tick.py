@@ -24,7 +24,7 @@ class ReferenceKinematics(Kinematics):
 
     def __init__(self, robot: hk.RobotModel) -> None:
         super().__init__(robot)
-        self._chain = None  # the oMi path of Kinematics.update
+        self._chain = self._planar = None  # the oMi path of Kinematics.update
 
     def segments_at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import pinocchio as pin

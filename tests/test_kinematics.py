@@ -238,3 +238,12 @@ def test_serial_chain_fk_matches_pinocchio(make_snake, plane: str, joints: int) 
         kin.update(q)
         expected = np.array([kin.data.oMi[j].homogeneous for j in range(1, joints + 1)])
         np.testing.assert_allclose(chain.update(q), expected, atol=1e-12)
+        # the segments (the planar closed form or the scan) against Pinocchio's placements
+        segs = robot.segments
+        place = expected[segs.joint_ids - 1]
+        for got, local in ((kin.segment_start, segs.start_local),
+                           (kin.segment_end, segs.end_local)):
+            want = np.einsum("lij,lj->li", place[:, :3, :3], local) + place[:, :3, 3]
+            np.testing.assert_allclose(got, want, atol=1e-12)
+        np.testing.assert_allclose(np.hstack(kin.segments_at(q)),
+                                   np.hstack([kin.segment_start, kin.segment_end]), atol=0)
