@@ -259,10 +259,11 @@ def _unit(v: FloatArray, fallback: FloatArray) -> FloatArray:
 
 def _unit_rows(v: FloatArray) -> FloatArray:
     """Rows of ``v`` normalised; (0, 0, 1) for zero rows."""
-    norm = np.linalg.norm(v, axis=1)
-    safe = norm > 1e-12
-    out = np.tile(np.array([0.0, 0.0, 1.0]), (v.shape[0], 1))
-    out[safe] = v[safe] / norm[safe, None]
+    norm = np.sqrt(np.einsum("li,li->l", v, v))
+    zero = norm <= 1e-12
+    out = v / np.where(zero, 1.0, norm)[:, None]
+    if zero.any():
+        out[zero] = (0.0, 0.0, 1.0)
     return out
 
 
@@ -544,7 +545,7 @@ class DistanceEngine:
             vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
             centers = self._round_centers
             w = centers[:, None, :] - starts[None]  # (S, L, 3)
-            t = np.clip(np.einsum("sli,li->sl", w, v) / vv, 0.0, 1.0)
+            t = np.minimum(np.maximum(np.einsum("sli,li->sl", w, v) / vv, 0.0), 1.0)
             offset = t[..., None] * v[None] - w  # closest point on the link - centre
             clear = (np.sqrt(np.einsum("sli,sli->sl", offset, offset))
                      - self._round_radii[:, None] - r[None])
