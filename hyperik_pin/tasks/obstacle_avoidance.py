@@ -106,7 +106,8 @@ class ObstacleAvoidanceTask:
         if obs.size == 0:
             return InequalityRows.empty(n)
         ds, di = self.safety_distance[obs], self.influence_distance[obs]
-        jd = (near_jacobians if near_jacobians is not None and self.rows == "per_link"
-              else self.reduced_jacobians(kin, links, points, normals))
+        given = (near_jacobians is not None and self.rows == "per_link"
+                 and near_jacobians.shape[0] == obs.size)
+        jd = near_jacobians if given else self.reduced_jacobians(kin, links, points, normals)
         lower = -self.damper_gain * (dist - ds) / (di - ds)
         return InequalityRows(jd, lower, np.full(obs.size, np.inf))
