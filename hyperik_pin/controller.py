@@ -260,20 +260,20 @@ class Controller:
         """Kinematics, distances and all task matrices at (q, t), without solving."""
         kin = self.kinematics
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.robot.nv,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
             bad = np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,) else []
             where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
                      f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
             raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
         landed, self._landed = self._landed, None
-        if landed is not None and np.array_equal(q, landed[0]):
+        if landed is not None and (q == landed[0]).all():
             state = landed[1]  # the step check left the kinematics and distances here
         else:
             kin.update(q)
             state = ObstacleState.from_pairs(
                 self.distances.compute(kin.segment_start, kin.segment_end))
         target_pos, target_vel = self.target(t)
-        if not (np.all(np.isfinite(target_pos)) and np.all(np.isfinite(target_vel))):
+        if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         # J_d of every near pair: the first-order clearance check after the solve, and the
@@ -318,7 +318,7 @@ class Controller:
         solution = self.solver.solve(problem)
         qdot = solution.qdot
         statuses = {r.name: r.status for r in solution.levels}
-        if not np.all(np.isfinite(qdot)):
+        if not np.isfinite(qdot).all():
             # Never hand a non-finite command to a robot: hold still, and say so.
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
@@ -326,7 +326,8 @@ class Controller:
         self.last_state = state
         axes = list(self.pose_task.position_axes)
         tip = self.kinematics.tip_position.copy()
-        err = float(np.linalg.norm(target_pos[axes] - tip[axes]))
+        gap = target_pos[axes] - tip[axes]
+        err = math.sqrt(float(gap @ gap))
         alpha = self.obstacle_task.activations(state)
         predicted = self._near
         scale, landed_clear = 1.0, True

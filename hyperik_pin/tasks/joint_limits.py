@@ -95,8 +95,8 @@ class JointLimitTask:
         """Velocity bounds at ``q`` [rad] for a step of ``dt`` [s]."""
         limited, lo_pos, hi_pos, mid, band_safe, on = self._fixed
         act = cosine_activation if self.activation == "smooth" else binary_activation
-        h_up = act(hi_pos - q, 0.0, band_safe) * on  # finite values: exact zero where off
-        h_lo = act(q - lo_pos, 0.0, band_safe) * on
+        # both limits in one call; the values are finite, so "* on" is an exact zero off
+        h_up, h_lo = act(np.stack((hi_pos - q, q - lo_pos)), 0.0, band_safe) * on
         vmax = self.max_velocity
         upper = (1.0 - h_up) * vmax
         lower = (h_lo - 1.0) * vmax

@@ -69,5 +69,6 @@ class PoseTask:
         elif self.orientation == "full":
             rows.append(jac[3:6])
             target.append(self.gain * err.orientation)
-        matrix = np.vstack(rows)
-        return EqualityRows(matrix, np.concatenate(target), np.ones(matrix.shape[0]))
+        matrix = rows[0] if len(rows) == 1 else np.vstack(rows)
+        goal = target[0] if len(target) == 1 else np.concatenate(target)
+        return EqualityRows(matrix, goal, np.ones(matrix.shape[0]))
