@@ -261,7 +261,8 @@ class Controller:
         kin = self.kinematics
         q = np.asarray(q, dtype=float)
         if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
-            bad = np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,) else []
+            bad = (np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,)
+                   else np.zeros(0, dtype=int))
             where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
                      f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
             raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
@@ -317,7 +318,7 @@ class Controller:
         problem, state, target_pos, h = self.build_problem(q, t)
         solution = self.solver.solve(problem)
         qdot = solution.qdot
-        statuses = {r.name: r.status for r in solution.levels}
+        statuses: dict[str, str] = {r.name: r.status for r in solution.levels}
         if not np.isfinite(qdot).all():
             # Never hand a non-finite command to a robot: hold still, and say so.
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)

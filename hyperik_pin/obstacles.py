@@ -603,7 +603,8 @@ class DistanceEngine:
         need = clear < self._influence[k, None]
         if clear.shape[1]:
             need[np.arange(k.size), np.argmin(clear, axis=1)] = True
-        return np.nonzero(need)
+        rows, links = np.nonzero(need)
+        return rows, links
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

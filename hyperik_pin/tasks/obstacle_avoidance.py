@@ -106,8 +106,10 @@ class ObstacleAvoidanceTask:
         if obs.size == 0:
             return InequalityRows.empty(n)
         ds, di = self.safety_distance[obs], self.influence_distance[obs]
-        given = (near_jacobians is not None and self.rows == "per_link"
-                 and near_jacobians.shape[0] == obs.size)
-        jd = near_jacobians if given else self.reduced_jacobians(kin, links, points, normals)
+        if (near_jacobians is not None and self.rows == "per_link"
+                and near_jacobians.shape[0] == obs.size):
+            jd = near_jacobians
+        else:
+            jd = self.reduced_jacobians(kin, links, points, normals)
         lower = -self.damper_gain * (dist - ds) / (di - ds)
         return InequalityRows(jd, lower, np.full(obs.size, np.inf))
