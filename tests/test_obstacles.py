@@ -567,3 +567,49 @@ def test_every_obstacle_has_its_critical_pair_and_near_pairs_their_points(seed: 
         assert gap @ state.normal[k] == pytest.approx(state.clearance[k], abs=1e-9)
     for k, link in zip(*np.nonzero(pairs.near), strict=True):
         assert np.linalg.norm(pairs.normals[k, link]) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_gram_distances_agree_with_closest_points(seed: int, monkeypatch) -> None:
+    """Above GRAM_PAIRS pairs the sphere distances come from Gram products and only the
+    near and minimal pairs are recomputed from their closest points: the clearances
+    equal the closest-point ones (exactly where they matter, to 1e-9 m elsewhere), and
+    so do the critical pairs, the near set and every near pair's points."""
+    import hyperik_pin.obstacles as obstacles_module
+
+    rng = np.random.default_rng(500 + seed)
+    n_links = 30
+    starts = np.cumsum(rng.normal(scale=0.2, size=(n_links, 3)), axis=0) + 3.0  # off the origin
+    ends = np.vstack([starts[1:], starts[-1] + rng.normal(scale=0.2, size=3)])
+    obstacles = []
+    for k in range(20):  # beside random links: near, touching, penetrating and far
+        link = int(rng.integers(n_links))
+        point = starts[link] + rng.uniform() * (ends[link] - starts[link])
+        radius = float(rng.uniform(0.05, 0.3))
+        offset = rng.normal(size=3)
+        offset *= (radius + rng.uniform(-0.05, 0.6)) / np.linalg.norm(offset)
+        if k == 1:  # a centre on the link's axis: the Gram products' worst case
+            offset[:] = 0.0
+        obstacles.append(Obstacle(f"s{k}", "repulsive_sphere", point + offset, 0.02, 0.1,
+                                  radius=radius, excluded_links=(link,) if k % 7 == 0 else ()))
+    engine = DistanceEngine(tuple(obstacles), np.full(n_links, 0.01))
+    monkeypatch.setattr(obstacles_module, "GRAM_PAIRS", 10**9)
+    reference = engine.compute(starts, ends)
+    monkeypatch.setattr(obstacles_module, "GRAM_PAIRS", 0)
+    pairs = engine.compute(starts, ends)
+    assert reference.near.any() and (reference.clearance < 0).any()
+    np.testing.assert_array_equal(pairs.near, reference.near)
+    finite = np.isfinite(reference.clearance)
+    np.testing.assert_array_equal(np.isfinite(pairs.clearance), finite)
+    np.testing.assert_allclose(pairs.clearance[finite], reference.clearance[finite], atol=1e-9)
+    near = reference.near
+    # the near pairs are recomputed from their closest points: the very same numbers
+    np.testing.assert_array_equal(pairs.clearance[near], reference.clearance[near])
+    for got, want in ((pairs.link_points, reference.link_points),
+                      (pairs.obstacle_points, reference.obstacle_points),
+                      (pairs.normals, reference.normals)):
+        np.testing.assert_allclose(got[near], want[near], atol=1e-12)
+    state, expected = ObstacleState.from_pairs(pairs), ObstacleState.from_pairs(reference)
+    np.testing.assert_allclose(state.clearance, expected.clearance, atol=1e-12)
+    np.testing.assert_allclose(state.normal, expected.normal, atol=1e-9)
+    np.testing.assert_allclose(state.link_point, expected.link_point, atol=1e-9)
