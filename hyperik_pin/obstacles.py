@@ -270,6 +270,20 @@ def _unit_rows(v: FloatArray) -> FloatArray:
     return out
 
 
+def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray,
+            margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(row, link) of the pairs whose critical points are wanted, for clearances (K, L)
+    of K obstacles: those within the influence distance and each obstacle's nearest
+    links (ties included), excluded pairs not counted, both widened by ``margin`` [m].
+    Far pairs keep zero points: their cost grows with the near pairs, not all pairs."""
+    clear = np.where(excluded, np.inf, clearance)
+    need = clear < influence[:, None] + margin
+    if clear.shape[1]:
+        need |= (clear <= clear.min(axis=1, keepdims=True) + margin) & np.isfinite(clear)
+    rows, links = np.nonzero(need)
+    return rows, links
+
+
 def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
     """coal placement of a capsule along [a, b] (its z axis) and the segment length."""
     import coal
@@ -322,8 +336,6 @@ class DistanceEngine:
                                  for i in range(len(obstacles))], dtype=bool).reshape(-1)
         self._round_closed = self._closed[self._round]
         self._round_radii = np.array([obstacles[i].bounding_radius() for i in self._round])
-        self._round_excluded = self.excluded[self._round]
-        self._round_excludes = bool(self._round_excluded.any())
         self._planes = np.array([i for i, kd in enumerate(kinds) if kd == "half_space"], dtype=int)
         self._plane_points = np.array([obstacles[i].center for i in self._planes]).reshape(-1, 3)
         self._plane_normals = np.array([obstacles[i].normal for i in self._planes]).reshape(-1, 3)
@@ -332,6 +344,13 @@ class DistanceEngine:
                                    if obs.is_attractive and len(obs.entrance_zones) > 1]
         self._narrow = ~shell & ~self._closed
         self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
+        self._round_excluded = self.excluded[self._round]
+        self._round_influence = self._influence[self._round]
+        # half-spaces with closed-form points: their rows in the plane arrays, and their masks
+        self._plane_rows = np.flatnonzero(self._closed[self._planes])
+        closed_planes = self._planes[self._plane_rows]
+        self._plane_excluded = self.excluded[closed_planes]
+        self._plane_influence = self._influence[closed_planes]
         self._placements = []
         for obs in obstacles:
             if obs.kind in ("repulsive_capsule", "repulsive_box"):
@@ -561,10 +580,10 @@ class DistanceEngine:
             h0 = np.einsum("pli,pi->pl", rel0, self._plane_normals)
             h1 = np.einsum("pli,pi->pl", rel1, self._plane_normals)
             clearance[self._planes] = np.minimum(h0, h1) - r[None]
-            closed = self._closed[self._planes]
-            if closed.any():  # the lower end point; ties go to the start of the link
-                rows = np.flatnonzero(closed)
-                s, link = self._needed(clearance[self._planes[rows]], self._planes[rows])
+            if self._plane_rows.size:  # the lower end point; ties go to the start of the link
+                rows = self._plane_rows
+                s, link = _needed(clearance[self._planes[rows]], self._plane_excluded,
+                                  self._plane_influence)
                 k, rows = self._planes[rows[s]], rows[s]
                 lo0, lo1 = h0[rows, link], h1[rows, link]
                 lower = np.where((lo1 < lo0)[:, None], ends[link], starts[link])
@@ -613,34 +632,19 @@ class DistanceEngine:
             t = np.minimum(np.maximum(np.einsum("sli,li->sl", w, v) / vv, 0.0), 1.0)
             offset = t[..., None] * v[None] - w  # closest point on the link - centre
             clear = np.sqrt(np.einsum("sli,sli->sl", offset, offset)) - bound
-            s, link = self._needed(clear, self._round)
+            s, link = _needed(clear, self._round_excluded, self._round_influence)
             return clear, s, link, offset[s, link]
         wv = centers @ v.T - np.einsum("li,li->l", starts, v)  # (c - a)·v, (S, L)
         t = np.minimum(np.maximum(wv / vv, 0.0), 1.0)
         sq = (np.einsum("si,si->s", centers, centers)[:, None] - 2.0 * (centers @ starts.T)
               + np.einsum("li,li->l", starts, starts)) - t * (2.0 * wv - t * vv)
         clear = np.sqrt(np.maximum(sq, 0.0)) - bound
-        masked = np.where(self._round_excluded, np.inf, clear) if self._round_excludes else clear
-        again = ((masked < self._influence[self._round, None] + 1e-6)
-                 | (masked <= masked.min(axis=1, keepdims=True) + 1e-6))
-        s, link = np.nonzero(again)
+        s, link = _needed(clear, self._round_excluded, self._round_influence, margin=1e-6)
         w, vl = centers[s] - starts[link], v[link]
         t = np.minimum(np.maximum(np.einsum("mi,mi->m", w, vl) / vv[link], 0.0), 1.0)
         offset = t[:, None] * vl - w
         clear[s, link] = np.sqrt(np.einsum("mi,mi->m", offset, offset)) - bound[s, link]
         return clear, s, link, offset
-
-    def _needed(self, clearance: FloatArray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(row, link) of the pairs of obstacles ``k`` (``clearance``: one row each) whose
-        critical points are wanted: those within the influence distance and each
-        obstacle's nearest link, excluded pairs not counted. Far pairs keep zero points:
-        their cost grows with the near pairs, not with all pairs."""
-        clear = np.where(self.excluded[k], np.inf, clearance)
-        need = clear < self._influence[k, None]
-        if clear.shape[1]:
-            need[np.arange(k.size), np.argmin(clear, axis=1)] = True
-        rows, links = np.nonzero(need)
-        return rows, links
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:
