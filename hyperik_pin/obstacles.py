@@ -32,6 +32,7 @@ from typing import Literal
 
 import numpy as np
 
+from ._kernels import sphere_pairs
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -39,9 +40,6 @@ ObstacleKind = Literal["repulsive_sphere", "attractive_sphere", "half_space",
                        "repulsive_capsule", "repulsive_box"]
 
 _EPS = 1e-12
-#: Above this many (round obstacle, link) pairs, their distances come from Gram products
-#: (see :meth:`DistanceEngine._round_pairs`).
-GRAM_PAIRS = 256
 
 
 def _vec3(value: object, what: str) -> FloatArray:
@@ -564,16 +562,13 @@ class DistanceEngine:
         normals = np.zeros((n_obs, n_links, 3))
         r = self.link_radius
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
-            clear, s, link, offset = self._round_pairs(starts, ends)
+            clear, s, link, n, p_link, p_obs = sphere_pairs(
+                self._round_centers, self._round_radii, r, starts, ends, self._round_excluded,
+                self._round_influence, self._round_closed)
             clearance[self._round] = clear
-            closed = self._round_closed[s]
-            if closed.any():
-                s, link, offset = s[closed], link[closed], offset[closed]
-                k, centers = self._round[s], self._round_centers[s]
-                n = _unit_rows(offset)
-                normals[k, link] = n
-                link_pts[k, link] = centers + offset - r[link, None] * n
-                obs_pts[k, link] = centers + self._round_radii[s, None] * n
+            if s.size:
+                k = self._round[s]
+                normals[k, link], link_pts[k, link], obs_pts[k, link] = n, p_link, p_obs
         if self._planes.size:
             rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
             rel1 = ends[None] - self._plane_points[:, None, :]
@@ -609,42 +604,6 @@ class DistanceEngine:
             link_pts[k, link], obs_pts[k, link], normals[k, link] = result[1], result[2], result[3]
         near = clearance < self._influence[:, None]
         return PairDistances(clearance, link_pts, obs_pts, normals, near)
-
-    def _round_pairs(self, starts: FloatArray, ends: FloatArray
-                     ) -> tuple[FloatArray, np.ndarray, np.ndarray, FloatArray]:
-        """Bounding-sphere clearance of every (round obstacle, link) pair, shape (S, L),
-        and the pairs whose critical points are wanted (row, link), with their offsets
-        (closest point on the link - centre), shape (m, 3).
-
-        Up to :data:`GRAM_PAIRS` pairs, the closest points of all pairs are formed. Above,
-        the distances come from Gram products, :math:`|c - a - t v|^2 = |c|^2 - 2 c·a +
-        |a|^2 - t (2 (c - a)·v - t |v|^2)`, without any (S, L, 3) array; their rounding
-        error grows as the distance falls (about 1e-16 |c - a|^2 / d), so the pairs
-        within d_i + 1e-6 m and those within 1e-6 m of their obstacle's minimum are then
-        computed again from their closest points, and only those get points.
-        """
-        v = ends - starts
-        vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
-        centers = self._round_centers
-        bound = self._round_radii[:, None] + self.link_radius[None]
-        if centers.shape[0] * starts.shape[0] <= GRAM_PAIRS:
-            w = centers[:, None, :] - starts[None]  # (S, L, 3)
-            t = np.minimum(np.maximum(np.einsum("sli,li->sl", w, v) / vv, 0.0), 1.0)
-            offset = t[..., None] * v[None] - w  # closest point on the link - centre
-            clear = np.sqrt(np.einsum("sli,sli->sl", offset, offset)) - bound
-            s, link = _needed(clear, self._round_excluded, self._round_influence)
-            return clear, s, link, offset[s, link]
-        wv = centers @ v.T - np.einsum("li,li->l", starts, v)  # (c - a)·v, (S, L)
-        t = np.minimum(np.maximum(wv / vv, 0.0), 1.0)
-        sq = (np.einsum("si,si->s", centers, centers)[:, None] - 2.0 * (centers @ starts.T)
-              + np.einsum("li,li->l", starts, starts)) - t * (2.0 * wv - t * vv)
-        clear = np.sqrt(np.maximum(sq, 0.0)) - bound
-        s, link = _needed(clear, self._round_excluded, self._round_influence, margin=1e-6)
-        w, vl = centers[s] - starts[link], v[link]
-        t = np.minimum(np.maximum(np.einsum("mi,mi->m", w, vl) / vv[link], 0.0), 1.0)
-        offset = t[:, None] * vl - w
-        clear[s, link] = np.sqrt(np.einsum("mi,mi->m", offset, offset)) - bound[s, link]
-        return clear, s, link, offset
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

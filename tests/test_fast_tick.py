@@ -1,12 +1,14 @@
 """The fast tick against a straightforward reference tick (issue 5).
 
-The controller's hot path batches the forward kinematics (``SerialChainFK``), computes
-the reduced Jacobians of all critical points in two matrix products, and gets every
-sphere and half-space distance from one vectorised broad phase in closed form. Here each
-of those is replaced by the plain version written out below (Pinocchio's joint
-placements and one joint Jacobian per critical point, a loop over every (obstacle, link)
-pair with the point-segment formula), the same solver runs on top, and the joint
-velocities must agree to 1e-9 over short closed-loop runs on random snakes and worlds.
+The controller's hot path batches the forward kinematics (``SerialChainFK``,
+``PlanarSegments``), computes the reduced Jacobians of all critical points in two matrix
+products, gets every sphere distance from one compiled kernel and every half-space
+distance from one vectorised pass, and runs the recursive solvers' levels in one compiled
+pass. Here each of those is replaced by the plain version written out below (Pinocchio's
+joint placements and one joint Jacobian per critical point, a loop over every (obstacle,
+link) pair with the point-segment formula, the levels in numpy with ``np.linalg.svd``),
+and the joint velocities must agree to 1e-9 over short closed-loop runs on random snakes
+and worlds.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ import pytest
 import hyperik_pin as hk
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
+from hyperik_pin.solvers.linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
+from hyperik_pin.solvers.recursive import ExactSolver, RecursiveSolver, SuccessiveSolver
+from hyperik_pin.stack import StackProblem
 
 
 class ReferenceKinematics(Kinematics):
@@ -89,6 +94,112 @@ class ReferenceDistances(DistanceEngine):
         return PairDistances(clearance, link_pts, obs_pts, normals, clearance < influence)
 
 
+class ReferenceLevels(RecursiveSolver):
+    """The recursive solvers' pass down the stack in plain numpy, level by level (the
+    code the compiled ``_kernels.solve_stack`` replaced)."""
+
+    def _solve_stack(self, problem: StackProblem, weighted: list, active: list,
+                     values: list) -> tuple[np.ndarray, list, int]:
+        n = problem.nv
+        lower, upper = problem.lower, problem.upper
+        qdot = np.minimum(np.maximum(np.zeros(n), lower), upper)
+        proj = np.diag((qdot == 0.0).astype(float))
+        passes = 0
+        diags = []
+        for k, level in enumerate(problem.levels):
+            a, b = weighted[k]
+            weights = level.equalities.activation
+            if active[k].any():
+                a = np.vstack([a, level.inequalities.matrix[active[k]]])
+                b = np.concatenate([b, values[k][active[k]]])
+                weights = np.concatenate([weights, np.ones(int(np.count_nonzero(active[k])))])
+            if a.shape[0] == 0:
+                diags.append((0, 0.0, 0.0))
+                continue
+            qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper, weights)
+            passes += used
+            diags.append(diag)
+        return qdot, diags, passes
+
+    def _step(self, a, b, qdot, proj, weights):  # type: ignore[no-untyped-def]
+        n = qdot.shape[0]
+        share = weights ** 2 / (weights ** 2 + self.epsilon ** 2)
+        partial = self.weighted and bool(np.any((weights > 0.0) & (share < 1.0 - 1e-3)))
+        if self.variant == "exact":
+            ap = a @ proj
+            inv = damped_pinv(ap, self.epsilon, self.max_damping)
+            removed = (self._weighted_projector(a, weights, share, proj) if partial
+                       else inv.row_projector @ proj)
+            return inv.matrix @ (b - a @ qdot), proj - removed, (
+                inv.rank, inv.sigma_min, inv.damping)
+        inv = damped_pinv(a, self.epsilon, self.max_damping)
+        if partial:
+            new_proj = proj @ (np.eye(n) - self._weighted_projector(a, weights, share, np.eye(n)))
+        else:
+            new_proj = proj @ (np.eye(n) - inv.row_projector)
+        return proj @ (inv.matrix @ b), new_proj, (inv.rank, inv.sigma_min, inv.damping)
+
+    @staticmethod
+    def _weighted_projector(a, weights, share, proj):  # type: ignore[no-untyped-def]
+        on = np.flatnonzero(weights > 0.0)
+        rows = (a[on] / weights[on, None]) @ proj
+        removed = np.zeros((proj.shape[1], proj.shape[1]))
+        basis: list[np.ndarray] = []
+        for i in np.argsort(-share[on], kind="stable"):
+            u = rows[i].copy()
+            for e in basis:
+                u -= (e @ u) * e
+            norm = float(np.linalg.norm(u))
+            if norm <= max(1e-7 * float(np.linalg.norm(rows[i])), ABSOLUTE_RANK_TOLERANCE):
+                continue
+            u /= norm
+            basis.append(u)
+            removed += share[on][i] * np.outer(u, u)
+        return removed @ proj
+
+    def _level(self, a, b, qdot, proj, lower, upper, weights):  # type: ignore[no-untyped-def]
+        sat_rows: list[int] = []
+        sat_values: list[float] = []
+        used = 0
+        while True:
+            used += 1
+            p, start = proj, qdot
+            if sat_rows:
+                sp = np.eye(qdot.shape[0])[sat_rows] @ p
+                sat_inv = truncated_pinv(sp)
+                start = qdot + sat_inv @ (np.array(sat_values) - qdot[sat_rows])
+                p = p - sat_inv @ sp
+            delta, new_proj, diag = self._step(a, b, start, p, weights)
+            candidate = start + delta
+            over = np.maximum(candidate - upper, lower - candidate)
+            over[sat_rows] = -np.inf
+            worst = int(np.argmax(over))
+            if over[worst] <= 1e-12 or used > self.max_saturation_passes:
+                break
+            sat_rows.append(worst)
+            sat_values.append(float(upper[worst] if candidate[worst] > upper[worst]
+                                    else lower[worst]))
+        step = candidate - qdot
+        scale = 1.0
+        for i in range(qdot.shape[0]):
+            if candidate[i] > upper[i] + 1e-9 and step[i] > 1e-9:
+                scale = min(scale, max(upper[i] - qdot[i], 0.0) / step[i])
+            if candidate[i] < lower[i] - 1e-9 and step[i] < -1e-9:
+                scale = min(scale, min(lower[i] - qdot[i], 0.0) / step[i])
+        return qdot + scale * step, new_proj, diag, used
+
+
+class ReferenceExact(ReferenceLevels, ExactSolver):
+    pass
+
+
+class ReferenceSuccessive(ReferenceLevels, SuccessiveSolver):
+    pass
+
+
+REFERENCE_SOLVERS = {"exact": ReferenceExact, "successive": ReferenceSuccessive}
+
+
 def _world(rng: np.random.Generator, robot: hk.RobotModel, q: np.ndarray, count: int,
            planar: bool) -> tuple[Obstacle, ...]:
     """Spheres 0-0.3 m off random points of the body (many within d_i), and a plane."""
@@ -134,6 +245,9 @@ def test_fast_tick_equals_the_reference_tick(make_random_snake, random_q, method
     slow = hk.Controller(robot, obstacles, target, method, settings)
     slow.kinematics = ReferenceKinematics(robot)
     slow.distances = ReferenceDistances(obstacles, robot.segments.radius)
+    if method in REFERENCE_SOLVERS:
+        slow.solver = REFERENCE_SOLVERS[method]()
+        slow.solver.__dict__.update(fast.solver.__dict__)  # epsilon, damping, projector
     # hqp: the QP is solved to 1e-10, so inputs equal to rounding agree to about that.
     tolerance = 1e-7 if method == "hqp" else 1e-9
     q = q0.copy()
@@ -146,3 +260,47 @@ def test_fast_tick_equals_the_reference_tick(make_random_snake, random_q, method
         np.testing.assert_allclose(qdot_fast, qdot_slow, rtol=0, atol=tolerance * scale)
         q = fast.integrate(q, qdot_fast)
     assert near > 0, "no obstacle row was exercised"
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+@pytest.mark.parametrize("projector", ["full", "weighted"])
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, seed: int) -> None:
+    """Random stacks with tight bounds (many saturated joints), partly active rows,
+    rank-deficient and empty levels and inequality rows: the compiled pass gives the
+    numpy pass's qdot and per-level reports, to 1e-9."""
+    from hyperik_pin import Level, get_solver
+    from hyperik_pin.stack import EqualityRows, InequalityRows
+
+    rng = np.random.default_rng(70_000 + seed)
+    n = int(rng.integers(3, 25))
+    levels = []
+    for k in range(int(rng.integers(1, 4))):
+        m = int(rng.integers(0, 5))
+        rows = rng.normal(size=(m, n))
+        if m >= 2 and k == 0:
+            rows[1] = 3.0 * rows[0]  # rank-deficient
+        activation = np.where(rng.random(m) < 0.3, rng.uniform(0.0, 0.05, m), 1.0)
+        equalities = EqualityRows(rows, 5.0 * rng.normal(size=m), activation)
+        p = int(rng.integers(0, 4)) if k == 0 else 0
+        matrix = rng.normal(size=(p, n))
+        inequalities = InequalityRows(matrix, np.full(p, 0.2), np.full(p, np.inf))
+        levels.append(Level(f"level{k}", equalities, inequalities))
+    # last, a fully active task far beyond the bounds: joints saturate
+    levels.append(Level.from_equalities("tip", rng.normal(size=(2, n)), 10.0 * rng.normal(size=2)))
+    bound = rng.uniform(0.05, 1.0, n)
+    lower, upper = -bound, bound
+    lower[0] = 0.1 * bound[0]  # zero outside the bounds: a joint fixed at the start
+    problem = StackProblem(lower, upper, tuple(levels), tuple(f"j{i}" for i in range(n)),
+                           np.zeros(n))
+    fast = get_solver(method, activation_projector=projector)
+    slow = REFERENCE_SOLVERS[method](activation_projector=projector)
+    got, want = fast.solve(problem), slow.solve(problem)
+    np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-9)
+    solved = sum(1 for level in levels if level.equalities.rows or level.inequalities.rows)
+    assert got.levels[0].iterations > solved  # joints were saturated and levels solved again
+    for a, b in zip(got.levels, want.levels, strict=True):
+        assert (a.name, a.rank, a.status, a.iterations) == (b.name, b.rank, b.status, b.iterations)
+        assert a.residual == pytest.approx(b.residual, abs=1e-9)
+        assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
+        assert a.damping == pytest.approx(b.damping, abs=1e-12)

@@ -570,46 +570,53 @@ def test_every_obstacle_has_its_critical_pair_and_near_pairs_their_points(seed: 
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_gram_distances_agree_with_closest_points(seed: int, monkeypatch) -> None:
-    """Above GRAM_PAIRS pairs the sphere distances come from Gram products and only the
-    near and minimal pairs are recomputed from their closest points: the clearances
-    equal the closest-point ones (exactly where they matter, to 1e-9 m elsewhere), and
-    so do the critical pairs, the near set and every near pair's points."""
-    import hyperik_pin.obstacles as obstacles_module
-
+def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
+    """The compiled sphere kernel against a plain per-pair loop (eqs. 3.5-3.6): every
+    clearance, the near set, the critical pairs, and the points and normals of every
+    pair that has them; centres beside, touching, inside and on the axis of links."""
     rng = np.random.default_rng(500 + seed)
     n_links = 30
     starts = np.cumsum(rng.normal(scale=0.2, size=(n_links, 3)), axis=0) + 3.0  # off the origin
     ends = np.vstack([starts[1:], starts[-1] + rng.normal(scale=0.2, size=3)])
+    radius = rng.uniform(0.005, 0.03, n_links)
     obstacles = []
     for k in range(20):  # beside random links: near, touching, penetrating and far
         link = int(rng.integers(n_links))
         point = starts[link] + rng.uniform() * (ends[link] - starts[link])
-        radius = float(rng.uniform(0.05, 0.3))
+        r_s = float(rng.uniform(0.05, 0.3))
         offset = rng.normal(size=3)
-        offset *= (radius + rng.uniform(-0.05, 0.6)) / np.linalg.norm(offset)
-        if k == 1:  # a centre on the link's axis: the Gram products' worst case
+        offset *= (r_s + rng.uniform(-0.05, 0.6)) / np.linalg.norm(offset)
+        if k == 1:  # a centre on the link's axis: no direction, the +z fallback
             offset[:] = 0.0
         obstacles.append(Obstacle(f"s{k}", "repulsive_sphere", point + offset, 0.02, 0.1,
-                                  radius=radius, excluded_links=(link,) if k % 7 == 0 else ()))
-    engine = DistanceEngine(tuple(obstacles), np.full(n_links, 0.01))
-    monkeypatch.setattr(obstacles_module, "GRAM_PAIRS", 10**9)
-    reference = engine.compute(starts, ends)
-    monkeypatch.setattr(obstacles_module, "GRAM_PAIRS", 0)
-    pairs = engine.compute(starts, ends)
-    assert reference.near.any() and (reference.clearance < 0).any()
-    np.testing.assert_array_equal(pairs.near, reference.near)
-    finite = np.isfinite(reference.clearance)
-    np.testing.assert_array_equal(np.isfinite(pairs.clearance), finite)
-    np.testing.assert_allclose(pairs.clearance[finite], reference.clearance[finite], atol=1e-9)
-    near = reference.near
-    # the near pairs are recomputed from their closest points: the very same numbers
-    np.testing.assert_array_equal(pairs.clearance[near], reference.clearance[near])
-    for got, want in ((pairs.link_points, reference.link_points),
-                      (pairs.obstacle_points, reference.obstacle_points),
-                      (pairs.normals, reference.normals)):
-        np.testing.assert_allclose(got[near], want[near], atol=1e-12)
-    state, expected = ObstacleState.from_pairs(pairs), ObstacleState.from_pairs(reference)
-    np.testing.assert_allclose(state.clearance, expected.clearance, atol=1e-12)
-    np.testing.assert_allclose(state.normal, expected.normal, atol=1e-9)
-    np.testing.assert_allclose(state.link_point, expected.link_point, atol=1e-9)
+                                  radius=r_s, excluded_links=(link,) if k % 7 == 0 else ()))
+    pairs = DistanceEngine(tuple(obstacles), radius).compute(starts, ends)
+    expected = np.full((20, n_links), np.inf)
+    for k, obstacle in enumerate(obstacles):
+        for link in range(n_links):
+            if link not in obstacle.excluded_links:
+                expected[k, link] = sphere_clearance(starts[link], ends[link], obstacle.center,
+                                                     obstacle.radius, radius[link])
+    assert (expected < 0.1).any() and (expected < 0).any()
+    np.testing.assert_allclose(pairs.clearance, expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(pairs.near, expected < 0.1)
+    state = ObstacleState.from_pairs(pairs)
+    np.testing.assert_array_equal(state.critical_link, np.argmin(expected, axis=1))
+    with_points = pairs.near.copy()
+    with_points[np.arange(20), state.critical_link] = True
+    for k, link in zip(*np.nonzero(with_points), strict=True):
+        normal, center = pairs.normals[k, link], obstacles[k].center
+        a, b = starts[link], ends[link]
+        t = np.clip((center - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        closest = a + t * (b - a)
+        want = (closest - center) / np.linalg.norm(closest - center) if k != 1 else None
+        if want is not None:
+            np.testing.assert_allclose(normal, want, atol=1e-12)
+        np.testing.assert_allclose(pairs.link_points[k, link], closest - radius[link] * normal,
+                                   atol=1e-12)
+        np.testing.assert_allclose(pairs.obstacle_points[k, link],
+                                   center + obstacles[k].radius * normal, atol=1e-12)
+        gap = pairs.link_points[k, link] - pairs.obstacle_points[k, link]
+        assert gap @ normal == pytest.approx(pairs.clearance[k, link], abs=1e-9)
+    far = ~with_points  # far pairs keep zero points: their cost is not paid
+    assert not pairs.normals[far].any() and not pairs.link_points[far].any()

@@ -465,8 +465,8 @@ def test_weighted_projector_with_full_shares_is_the_exact_projector(seed: int) -
     """The Gram-Schmidt projector itself (not the gate around it) with every share 1 is
     the orthogonal projector onto the rows' span, also with collinear rows (the escape
     and guard rows of one pair) and inside a null space."""
+    from hyperik_pin._kernels import weighted_projector
     from hyperik_pin.solvers.linalg import truncated_pinv
-    from hyperik_pin.solvers.recursive import RecursiveSolver
 
     rng = np.random.default_rng(50_000 + seed)
     n, m = int(rng.integers(5, 20)), int(rng.integers(1, 5))
@@ -475,8 +475,7 @@ def test_weighted_projector_with_full_shares_is_the_exact_projector(seed: int) -
     basis = np.linalg.qr(rng.normal(size=(n, n - 1)))[0]
     proj = basis @ basis.T  # a null space left by a level above
     weights = rng.uniform(0.3, 1.0, m + 1)
-    removed = RecursiveSolver._weighted_projector(weights[:, None] * rows, weights,
-                                                  np.ones(m + 1), proj)
+    removed = weighted_projector(weights[:, None] * rows, weights, np.ones(m + 1), proj)
     jn = rows @ proj
     np.testing.assert_allclose(removed, truncated_pinv(jn) @ jn @ proj, atol=1e-10)
 

@@ -16,11 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._kernels import ABSOLUTE_RANK_TOLERANCE
 from ..stack import FloatArray
 
-#: Singular values below this are zero whatever the matrix's scale: task matrices are
-#: O(1) and projected ones are noise below it (a relative tolerance alone inverts noise).
-ABSOLUTE_RANK_TOLERANCE = 1e-10
+__all__ = ["ABSOLUTE_RANK_TOLERANCE", "DampedInverse", "damped_pinv", "truncated_pinv"]
 
 
 def truncated_pinv(a: FloatArray, rank_tolerance: float = 1e-7) -> FloatArray:

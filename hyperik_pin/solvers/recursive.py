@@ -16,7 +16,7 @@ with small activation fade out continuously. The projector passed to the levels 
 the exact one of the rank-truncated SVD (``activation_projector="full"``): a row takes its
 whole direction from them as soon as its activation is non-zero. With ``"weighted"`` a
 partly active row takes only the share its damped increment achieves (see
-:meth:`RecursiveSolver._step`), which lets the levels below move a link that has just
+:meth:`RecursiveSolver._solve_stack`), which lets the levels below move a link that has just
 entered an obstacle's influence distance (the prototype's local minimum); lower levels
 then disturb partly active rows by design.
 
@@ -40,10 +40,10 @@ from typing import Literal
 
 import numpy as np
 
+from .._kernels import solve_stack
 from ..exceptions import SolverError
 from ..stack import FloatArray, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
-from .linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
 from .registry import register_solver
 
 
@@ -72,7 +72,7 @@ class RecursiveSolver(Solver):
             level is reported ``infeasible`` (below it, ``degraded``: a damped row met
             almost exactly).
         activation_projector: ``"full"`` (default) or ``"weighted"``: what a partly active
-            row removes from the levels below (see :meth:`_step`).
+            row removes from the levels below (see :meth:`_solve_stack`).
     """
 
     variant: Literal["exact", "successive"] = "exact"
@@ -92,17 +92,17 @@ class RecursiveSolver(Solver):
         self.inequality_tolerance = inequality_tolerance
         self.infeasible_tolerance = infeasible_tolerance
 
-    def _pinv(self, a: FloatArray):  # type: ignore[no-untyped-def]
-        return damped_pinv(a, self.epsilon, self.max_damping)
-
     def solve(self, problem: StackProblem) -> Solution:
         start = time.perf_counter()
         levels = problem.levels
+        # the activation-weighted equality rows (A, b) of every level: solve and report
+        weighted = [(lv.equalities.activation[:, None] * lv.equalities.matrix,
+                     lv.equalities.activation * lv.equalities.target) for lv in levels]
         active = [np.zeros(lv.inequalities.rows, dtype=bool) for lv in levels]
         values = [np.zeros(lv.inequalities.rows) for lv in levels]
         passes = 0
         for _ in range(self.max_inequality_passes):
-            qdot, diags, used, weighted = self._solve_stack(problem, active, values)
+            qdot, diags, used = self._solve_stack(problem, weighted, active, values)
             passes += used
             added = False
             for k, level in enumerate(levels):
@@ -125,38 +125,52 @@ class RecursiveSolver(Solver):
         elapsed = time.perf_counter() - start
         return self._report(problem, qdot, diags, weighted, active, passes, elapsed)
 
-    def _solve_stack(self, problem: StackProblem, active: list[np.ndarray],
-                     values: list[FloatArray]
-                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int,
-                                list[tuple[FloatArray, FloatArray]]]:
-        """One pass down the stack: (qdot, per-level diagnostics, saturation passes, the
-        activation-weighted equality rows (A, b) of each level)."""
+    def _solve_stack(self, problem: StackProblem, weighted: list[tuple[FloatArray, FloatArray]],
+                     active: list[np.ndarray], values: list[FloatArray]
+                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int]:
+        """One pass down the stack: (qdot, per-level (rank, σ_min, λ), saturation passes).
+
+        Level k's rows are its activation-weighted equalities ``weighted[k]`` (weights h),
+        then its ``active`` inequality rows held at ``values`` (weight 1). The pass itself,
+        level by level, is the compiled :func:`hyperik_pin._kernels.solve_stack`:
+
+        - Level 1, the bounds: start from the bounded point nearest to zero; joints whose
+          bounds exclude zero (measured past a limit) are fixed there.
+        - Each level: its increment in the null space of the levels above, with the damped
+          inverse of the rows scaled by h, so that a row with h well below ε achieves only
+          about h²/(h² + ε²) of its target. With ``activation_projector="weighted"`` the
+          projector takes the same share of the row's direction from the levels below,
+          ``W = diag(h² / (h² + ε²))`` (the rows made orthonormal in order of decreasing
+          share: a fully active row removes its whole direction, a partly active one only
+          its share of what is left). With ``"full"`` a row that has just become active
+          (h ≈ 0) already takes its whole direction from the levels below while doing
+          nothing with it: a link entering the influence distance is held there.
+        - Saturation in the null space (SNS): when the increment would push a joint past a
+          bound, that joint is driven exactly to the bound (undamped, truncated inverse)
+          through the remaining null space and the level is solved again without it; what
+          still exceeds the bounds at the end is scaled down (task scaling), counting only
+          joints the candidate really pushes past a bound.
+        """
         n = problem.nv
-        lower, upper = problem.lower, problem.upper
-        # Level 1, the bounds: start from the bounded point nearest to zero; joints whose
-        # bounds exclude zero (measured past a limit) are fixed there.
-        qdot = np.minimum(np.maximum(np.zeros(n), lower), upper)
-        proj = np.diag((qdot == 0.0).astype(float))
-        passes = 0
-        diags: list[tuple[int, float, float]] = []
-        weighted: list[tuple[FloatArray, FloatArray]] = []
+        rows, targets, weights, offsets = [], [], [], [0]
         for k, level in enumerate(problem.levels):
-            eq = level.equalities
-            a = eq.activation[:, None] * eq.matrix
-            b = eq.activation * eq.target
-            weighted.append((a, b))
-            weights = eq.activation
-            if active[k].any():
-                a = np.vstack([a, level.inequalities.matrix[active[k]]])
-                b = np.concatenate([b, values[k][active[k]]])
-                weights = np.concatenate([weights, np.ones(int(np.count_nonzero(active[k])))])
-            if a.shape[0] == 0:
-                diags.append((0, 0.0, 0.0))
-                continue
-            qdot, proj, diag, used = self._level(a, b, qdot, proj, lower, upper, weights)
-            passes += used
-            diags.append(diag)
-        return qdot, diags, passes, weighted
+            a, b = weighted[k]
+            rows.append(a)
+            targets.append(b)
+            weights.append(level.equalities.activation)
+            held = int(np.count_nonzero(active[k]))
+            if held:
+                rows.append(level.inequalities.matrix[active[k]])
+                targets.append(values[k][active[k]])
+                weights.append(np.ones(held))
+            offsets.append(offsets[-1] + a.shape[0] + held)
+        qdot, ranks, smins, damps, passes = solve_stack(
+            np.concatenate(rows).reshape(-1, n), np.concatenate(targets),
+            np.concatenate(weights), np.asarray(offsets, dtype=np.int64), problem.lower,
+            problem.upper, self.variant == "exact", self.weighted, self.epsilon,
+            self.max_damping, self.max_saturation_passes)
+        diags = list(zip(ranks.tolist(), smins.tolist(), damps.tolist(), strict=True))
+        return qdot, diags, int(passes)
 
     def _report(self, problem: StackProblem, qdot: FloatArray,
                 diags: list[tuple[int, float, float]],
@@ -187,117 +201,6 @@ class RecursiveSolver(Solver):
             reports.append(LevelReport(level.name, eq.rows + ineq.rows, rows_active, rank, smin,
                                        damp, residual, status, passes, 0.0))
         return Solution(qdot, tuple(reports), saturated)
-
-    def _step(self, a: FloatArray, b: FloatArray, qdot: FloatArray, proj: FloatArray,
-              weights: FloatArray) -> tuple[FloatArray, FloatArray, tuple[int, float, float]]:
-        """The level's increment (in the null space of the levels above) and new projector.
-
-        ``weights`` are the rows' activations h. The increment solves the rows scaled by h
-        with the damped inverse, so a row with h well below the damping threshold ε
-        achieves only about h²/(h² + ε²) of its target. With ``activation_projector=
-        "weighted"`` the projector takes the same share of the row's direction from the
-        levels below, ``W = diag(h² / (h² + ε²))`` (see :meth:`_weighted_projector`; 1 for
-        a fully active row: the exact projector). With ``"full"`` a row that has just
-        become active (h ≈ 0) already takes its whole direction from the levels below
-        while doing nothing with it: a link entering the influence distance is held there.
-        """
-        n = qdot.shape[0]
-        partial = False
-        if self.weighted:
-            share = weights ** 2 / (weights ** 2 + self.epsilon ** 2)
-            partial = bool(np.any((weights > 0.0) & (share < 1.0 - 1e-3)))
-        if self.variant == "exact":
-            ap = a @ proj
-            inv = self._pinv(ap)
-            # N_k = N_{k-1} - (J_k N_{k-1})^+ W (J_k N_{k-1}).
-            basis = inv.row_basis
-            removed = (self._weighted_projector(a, weights, share, proj) if partial
-                       else basis.T @ (basis @ proj))
-            return inv.matrix @ (b - a @ qdot), proj - removed, (
-                inv.rank, inv.sigma_min, inv.damping)
-        inv = self._pinv(a)
-        if partial:
-            new_proj = proj @ (np.eye(n) - self._weighted_projector(a, weights, share, np.eye(n)))
-        else:  # N (I - V_r V_r^T)
-            new_proj = proj - (proj @ inv.row_basis.T) @ inv.row_basis
-        return proj @ (inv.matrix @ b), new_proj, (inv.rank, inv.sigma_min, inv.damping)
-
-    @staticmethod
-    def _weighted_projector(a: FloatArray, weights: FloatArray, share: FloatArray,
-                            proj: FloatArray) -> FloatArray:
-        """``Σ w_i u_i u_iᵀ`` over the rows ``J_i N`` of ``a = diag(h) J`` (times ``N``).
-
-        The ``u_i`` are the rows made orthonormal in order of decreasing share (Gram-
-        Schmidt), so a fully active row removes its whole direction and a partly active
-        one only its share of what is left; with all shares 1 this is the exact projector.
-        Collinear rows (the escape row and the guard row of one pair) are harmless.
-        """
-        on = np.flatnonzero(weights > 0.0)
-        rows = (a[on] / weights[on, None]) @ proj
-        removed = np.zeros((proj.shape[1], proj.shape[1]))
-        basis: list[FloatArray] = []
-        for i in np.argsort(-share[on], kind="stable"):
-            u = rows[i].copy()
-            for e in basis:
-                u -= (e @ u) * e
-            norm = float(np.linalg.norm(u))
-            if norm <= max(1e-7 * float(np.linalg.norm(rows[i])), ABSOLUTE_RANK_TOLERANCE):
-                continue
-            u /= norm
-            basis.append(u)
-            removed += share[on][i] * np.outer(u, u)
-        return removed @ proj
-
-    def _level(self, a: FloatArray, b: FloatArray, qdot: FloatArray, proj: FloatArray,
-               lower: FloatArray, upper: FloatArray, weights: FloatArray
-               ) -> tuple[FloatArray, FloatArray, tuple[int, float, float], int]:
-        """One level with saturation in the null space (SNS) and task scaling.
-
-        The increment lives in the null space of the levels above, so they keep what they
-        achieved. When it would push a joint past a bound, that joint is driven exactly to
-        the bound through the remaining null space and the level is solved again without it;
-        what still exceeds the bounds at the end is scaled down.
-        """
-        base_proj = proj
-        sat_rows: list[int] = []
-        sat_values: list[float] = []
-        used = 0
-        while True:
-            used += 1
-            p = base_proj
-            start = qdot
-            if sat_rows:
-                sp = p[sat_rows]  # the saturated joints' rows of the identity, times N
-                # Undamped (truncated) inverse: a saturated joint must land on its bound
-                # exactly wherever the null space allows it.
-                sat_inv = truncated_pinv(sp)
-                start = qdot + sat_inv @ (np.array(sat_values) - qdot[sat_rows])
-                p = p - sat_inv @ sp
-            delta, new_proj, diag = self._step(a, b, start, p, weights)
-            candidate = start + delta
-            over = np.maximum(candidate - upper, lower - candidate)
-            if sat_rows:
-                over[sat_rows] = -np.inf
-            worst = int(np.argmax(over))
-            if over[worst] <= 1e-12 or used > self.max_saturation_passes:
-                break
-            sat_rows.append(worst)
-            sat_values.append(float(upper[worst] if candidate[worst] > upper[worst]
-                                    else lower[worst]))
-        # Task scaling: the largest s in [0, 1] with qdot + s (candidate - qdot) in bounds,
-        # counting only joints the candidate really pushes past a bound (not rounding).
-        step = candidate - qdot
-        tol = 1e-9
-        over_hi = (candidate > upper + tol) & (step > tol)
-        over_lo = (candidate < lower - tol) & (step < -tol)
-        scale = 1.0
-        if over_hi.any():
-            scale = min(scale, float(np.min(np.maximum(upper - qdot, 0.0)[over_hi]
-                                            / step[over_hi])))
-        if over_lo.any():
-            scale = min(scale, float(np.min(np.minimum(lower - qdot, 0.0)[over_lo]
-                                            / step[over_lo])))
-        return qdot + scale * step, new_proj, diag, used
 
 
 class ExactSolver(RecursiveSolver):

@@ -1,0 +1,277 @@
+r"""Compiled kernels of the control tick (numba, compiled on first use and cached on disk).
+
+Each kernel replaces a run of small numpy calls whose cost on a control tick is their
+per-call overhead, not their arithmetic: a loop written out once, in machine code, over
+the pairs or rows it touches. They are plain functions of arrays; the classes that call
+them (:class:`hyperik_pin.obstacles.DistanceEngine`,
+:class:`hyperik_pin.solvers.recursive.RecursiveSolver`) keep the meaning, the checks and
+the documentation, and the tests compare them with straightforward numpy references.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Squared segment length below which a link counts as a point [m²].
+_EPS = 1e-12
+
+
+@njit(cache=True)
+def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
+                 starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
+                 influence: np.ndarray, closed: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Clearance of every (sphere, capsule link) pair and the critical points of the pairs
+    that need them.
+
+    Args:
+        centers, radii: The S spheres, shapes (S, 3), (S,) [m].
+        link_radius: The L links' radii, shape (L,) [m].
+        starts, ends: The links' axis segments, shapes (L, 3) [m].
+        excluded: Pairs that never count, shape (S, L) (their clearance is still formed).
+        influence: Each sphere's influence distance d_i, shape (S,) [m].
+        closed: Spheres whose points are wanted, shape (S,).
+
+    Returns:
+        ``clear`` (S, L): :math:`|c - a - t v| - R - r` with :math:`t` the clamped
+        projection of the centre on the segment; and, for the pairs of ``closed`` spheres
+        that are not excluded and lie within d_i or at their sphere's minimum (ties
+        included), in row-major order: sphere row, link, unit normal (from the sphere to
+        the link; +z for a centre on the axis), link point and sphere point, shapes (m,),
+        (m,), (m, 3), (m, 3), (m, 3).
+    """
+    n_s, n_l = centers.shape[0], starts.shape[0]
+    clear = np.empty((n_s, n_l))
+    offsets = np.empty((n_s, n_l, 3))
+    for i in range(n_l):
+        vx, vy, vz = ends[i, 0] - starts[i, 0], ends[i, 1] - starts[i, 1], ends[i, 2] - starts[i, 2]
+        vv = max(vx * vx + vy * vy + vz * vz, _EPS)
+        for s in range(n_s):
+            wx, wy, wz = centers[s, 0] - starts[i, 0], centers[s, 1] - starts[i, 1], centers[s, 2] - starts[i, 2]
+            t = min(max((wx * vx + wy * vy + wz * vz) / vv, 0.0), 1.0)
+            ox, oy, oz = t * vx - wx, t * vy - wy, t * vz - wz  # closest point - centre
+            offsets[s, i, 0], offsets[s, i, 1], offsets[s, i, 2] = ox, oy, oz
+            clear[s, i] = math.sqrt(ox * ox + oy * oy + oz * oz) - radii[s] - link_radius[i]
+    rows = np.empty(n_s * n_l, dtype=np.int64)
+    links = np.empty(n_s * n_l, dtype=np.int64)
+    normals = np.empty((n_s * n_l, 3))
+    link_points = np.empty((n_s * n_l, 3))
+    sphere_points = np.empty((n_s * n_l, 3))
+    m = 0
+    for s in range(n_s):
+        if not closed[s]:
+            continue
+        lowest = math.inf
+        for i in range(n_l):
+            if not excluded[s, i] and clear[s, i] < lowest:
+                lowest = clear[s, i]
+        for i in range(n_l):
+            d = clear[s, i]
+            if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
+                continue
+            ox, oy, oz = offsets[s, i, 0], offsets[s, i, 1], offsets[s, i, 2]
+            norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+            if norm > 1e-12:
+                nx, ny, nz = ox / norm, oy / norm, oz / norm
+            else:
+                nx, ny, nz = 0.0, 0.0, 1.0
+            rows[m], links[m] = s, i
+            normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
+            r = link_radius[i]
+            link_points[m, 0] = centers[s, 0] + ox - r * nx
+            link_points[m, 1] = centers[s, 1] + oy - r * ny
+            link_points[m, 2] = centers[s, 2] + oz - r * nz
+            big_r = radii[s]
+            sphere_points[m, 0] = centers[s, 0] + big_r * nx
+            sphere_points[m, 1] = centers[s, 1] + big_r * ny
+            sphere_points[m, 2] = centers[s, 2] + big_r * nz
+            m += 1
+    return clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m]
+
+
+# ------------------------------------------------------------------ recursive solve
+#: Singular values below this are zero whatever the matrix's scale: task matrices are
+#: O(1) and projected ones are noise below it (a relative tolerance alone inverts noise).
+ABSOLUTE_RANK_TOLERANCE = 1e-10
+#: Relative rank tolerance of the damped and the truncated inverses.
+RANK_TOLERANCE = 1e-7
+
+
+@njit(cache=True)
+def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
+                   ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
+    """(J^#, rank, σ_min, λ, V_r^T) of ``a`` (m, n): :func:`hyperik_pin.solvers.linalg.damped_pinv`."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    sigma_min = s[s.shape[0] - 1]
+    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
+    tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
+    rank = 0
+    while rank < s.shape[0] and s[rank] > tiny:  # a prefix: LAPACK sorts s descending
+        rank += 1
+    inv_s = np.zeros(s.shape[0])
+    for i in range(rank):
+        inv_s[i] = s[i] / (s[i] * s[i] + lam2)
+    matrix = (vt.T * inv_s) @ u.T
+    return matrix, rank, sigma_min, math.sqrt(lam2), np.ascontiguousarray(vt[:rank])
+
+
+@njit(cache=True)
+def truncated_inverse(a: np.ndarray) -> np.ndarray:
+    """Undamped pseudo-inverse, singular values below the tolerances set to zero."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros((n, m))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
+    inv_s = np.zeros(s.shape[0])
+    for i in range(s.shape[0]):
+        if s[i] > tiny:
+            inv_s[i] = 1.0 / s[i]
+    return (vt.T * inv_s) @ u.T
+
+
+@njit(cache=True)
+def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
+                       proj: np.ndarray) -> np.ndarray:
+    """``Σ w_i u_i u_iᵀ N`` over the rows of ``diag(h)⁻¹ a N`` made orthonormal in order of
+    decreasing share (Gram-Schmidt); see ``RecursiveSolver._solve_stack``."""
+    n = proj.shape[1]
+    on = np.flatnonzero(weights > 0.0)
+    rows = np.empty((on.shape[0], a.shape[1]))
+    for j in range(on.shape[0]):
+        rows[j] = a[on[j]] / weights[on[j]]
+    rows = rows @ proj
+    removed = np.zeros((n, n))
+    basis = np.empty((on.shape[0], n))
+    count = 0
+    for i in np.argsort(-share[on], kind="mergesort"):
+        u = rows[i].copy()
+        for e in range(count):
+            u -= (basis[e] @ u) * basis[e]
+        norm = math.sqrt(u @ u)
+        if norm <= max(1e-7 * math.sqrt(rows[i] @ rows[i]), ABSOLUTE_RANK_TOLERANCE):
+            continue
+        u /= norm
+        basis[count] = u
+        count += 1
+        removed += share[on[i]] * np.outer(u, u)
+    return removed @ proj
+
+
+@njit(cache=True)
+def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weights: np.ndarray,
+          exact: bool, weighted: bool, epsilon: float, max_damping: float
+          ) -> tuple[np.ndarray, np.ndarray, int, float, float]:
+    """One level's increment and the projector passed below (``RecursiveSolver._solve_stack``)."""
+    n = qdot.shape[0]
+    partial = False
+    share = np.ones(weights.shape[0])
+    if weighted:
+        share = weights ** 2 / (weights ** 2 + epsilon ** 2)
+        for i in range(weights.shape[0]):
+            if weights[i] > 0.0 and share[i] < 1.0 - 1e-3:
+                partial = True
+    if exact:
+        inv, rank, smin, damp, basis = damped_inverse(a @ proj, epsilon, max_damping)
+        removed = (weighted_projector(a, weights, share, proj) if partial
+                   else basis.T @ (basis @ proj))
+        return inv @ (b - a @ qdot), proj - removed, rank, smin, damp
+    inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
+    if partial:
+        new_proj = proj @ (np.eye(n) - weighted_projector(a, weights, share, np.eye(n)))
+    else:  # N (I - V_r V_r^T)
+        new_proj = proj - (proj @ basis.T) @ basis
+    return proj @ (inv @ b), new_proj, rank, smin, damp
+
+
+@njit(cache=True)
+def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, lower: np.ndarray,
+           upper: np.ndarray, weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
+           max_damping: float, max_passes: int
+           ) -> tuple[np.ndarray, np.ndarray, int, float, float, int]:
+    """One level with saturation in the null space and task scaling (``RecursiveSolver._solve_stack``)."""
+    n = qdot.shape[0]
+    sat_rows = np.empty(n, dtype=np.int64)
+    sat_values = np.empty(n)
+    n_sat = 0
+    used = 0
+    while True:
+        used += 1
+        p = proj
+        start = qdot
+        if n_sat:
+            rows = sat_rows[:n_sat]
+            sp = np.empty((n_sat, n))
+            for j in range(n_sat):
+                sp[j] = p[rows[j]]
+            sat_inv = truncated_inverse(sp)
+            start = qdot + sat_inv @ (sat_values[:n_sat] - qdot[rows])
+            p = p - sat_inv @ sp
+        delta, new_proj, rank, smin, damp = _step(a, b, start, p, weights, exact, weighted,
+                                                   epsilon, max_damping)
+        candidate = start + delta
+        over = np.maximum(candidate - upper, lower - candidate)
+        for j in range(n_sat):
+            over[sat_rows[j]] = -np.inf
+        worst = int(np.argmax(over))
+        if over[worst] <= 1e-12 or used > max_passes:
+            break
+        sat_rows[n_sat] = worst
+        sat_values[n_sat] = upper[worst] if candidate[worst] > upper[worst] else lower[worst]
+        n_sat += 1
+    # task scaling: the largest s in [0, 1] keeping qdot + s (candidate - qdot) in bounds
+    step = candidate - qdot
+    tol = 1e-9
+    scale = 1.0
+    for i in range(n):
+        if candidate[i] > upper[i] + tol and step[i] > tol:
+            scale = min(scale, max(upper[i] - qdot[i], 0.0) / step[i])
+        if candidate[i] < lower[i] - tol and step[i] < -tol:
+            scale = min(scale, min(lower[i] - qdot[i], 0.0) / step[i])
+    return qdot + scale * step, new_proj, rank, smin, damp, used
+
+
+@njit(cache=True)
+def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.ndarray,
+                lower: np.ndarray, upper: np.ndarray, exact: bool, weighted: bool, epsilon: float,
+                max_damping: float, max_passes: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """One pass down a stack of K levels (``RecursiveSolver._solve_stack``).
+
+    Args:
+        a, b, weights: Every level's activation-weighted rows, targets and row weights,
+            stacked, shapes (R, n), (R,), (R,); level k is rows ``offsets[k]:offsets[k + 1]``.
+        lower, upper: Velocity bounds (n,) (level 1).
+
+    Returns:
+        qdot (n,), then per level rank (K,), σ_min (K,) and λ (K,), and the number of
+        saturation passes.
+    """
+    n = lower.shape[0]
+    n_levels = offsets.shape[0] - 1
+    qdot = np.minimum(np.maximum(np.zeros(n), lower), upper)
+    proj = np.zeros((n, n))
+    for i in range(n):
+        if qdot[i] == 0.0:
+            proj[i, i] = 1.0
+    ranks = np.zeros(n_levels, dtype=np.int64)
+    smins = np.zeros(n_levels)
+    damps = np.zeros(n_levels)
+    passes = 0
+    for k in range(n_levels):
+        lo, hi = offsets[k], offsets[k + 1]
+        if hi == lo:
+            continue
+        qdot, proj, rank, smin, damp, used = _level(
+            np.ascontiguousarray(a[lo:hi]), b[lo:hi], qdot, proj, lower, upper, weights[lo:hi],
+            exact, weighted, epsilon, max_damping, max_passes)
+        ranks[k], smins[k], damps[k] = rank, smin, damp
+        passes += used
+    return qdot, ranks, smins, damps, passes
+
