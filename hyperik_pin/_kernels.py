@@ -275,3 +275,51 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
         passes += used
     return qdot, ranks, smins, damps, passes
 
+
+# ------------------------------------------------------------------ kinematics
+@njit(cache=True)
+def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
+                    end_maps: np.ndarray, seg_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""Link segments of a planar chain (:class:`hyperik_pin.kinematics.PlanarSegments`).
+
+    With :math:`\theta = \mathrm{cumsum}(q)`, a vector fixed to joint k's frame is
+    :math:`x_0 + \sin\theta_k\,x_1 + (1 - \cos\theta_k)\,x_2` in the world.
+
+    Args:
+        q: Joint angles (n,) [rad].
+        base: Joint 1's origin (3,) [m].
+        steps: The three vectors (3, n - 1, 3) of each joint's offset from the previous one.
+        start_maps, end_maps: The three vectors (3, L, 3) of each segment's end points.
+        seg_index: Joint index (0-based) of each segment, shape (L,).
+
+    Returns:
+        (starts, ends), shapes (L, 3) [m].
+    """
+    n = q.shape[0]
+    sin = np.empty(n)
+    vers = np.empty(n)
+    theta = 0.0
+    for k in range(n):
+        theta += q[k]
+        sin[k] = math.sin(theta)
+        vers[k] = 1.0 - math.cos(theta)
+    origins = np.empty((n, 3))
+    for i in range(3):
+        origins[0, i] = base[i]
+    for k in range(1, n):
+        s, v = sin[k - 1], vers[k - 1]
+        for i in range(3):
+            origins[k, i] = origins[k - 1, i] + (steps[0, k - 1, i] + s * steps[1, k - 1, i]
+                                                 + v * steps[2, k - 1, i])
+    n_seg = seg_index.shape[0]
+    starts = np.empty((n_seg, 3))
+    ends = np.empty((n_seg, 3))
+    for j in range(n_seg):
+        k = seg_index[j]
+        s, v = sin[k], vers[k]
+        for i in range(3):
+            starts[j, i] = origins[k, i] + (start_maps[0, j, i] + s * start_maps[1, j, i]
+                                            + v * start_maps[2, j, i])
+            ends[j, i] = origins[k, i] + (end_maps[0, j, i] + s * end_maps[1, j, i]
+                                          + v * end_maps[2, j, i])
+    return starts, ends

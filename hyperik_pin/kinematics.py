@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._kernels import planar_segments
 from .model import RobotModel
 from .stack import FloatArray
 
@@ -109,7 +110,7 @@ class PlanarSegments:
     :math:`\theta = \mathrm{cumsum}(q)`, so every rotated vector :math:`R_k x` is
     :math:`R_1 x + \sin\theta_k\,R_1 K x + (1 - \cos\theta_k) R_1 K^2 x`: the three
     vectors are fixed, computed here once for the joint offsets and the segment end
-    points. A tick is then a dozen vector operations, without any 3x3 product.
+    points. A tick is then one compiled loop over the joints and the segments.
     """
 
     def __init__(self, chain: SerialChainFK, seg_index: np.ndarray, start_local: FloatArray,
@@ -117,27 +118,14 @@ class PlanarSegments:
         r1 = chain.placement[0, :3, :3]
         maps = np.stack([r1, r1 @ chain.skew[0], r1 @ chain.skew2[0]])  # (3, 3, 3)
         self.base = chain.placement[0, :3, 3].copy()
-        self.steps = np.einsum("bij,kj->bki", maps, chain.placement[1:, :3, 3])
-        self.starts = np.einsum("bij,lj->bli", maps, start_local)
-        self.ends = np.einsum("bij,lj->bli", maps, end_local)
-        self.seg_index = seg_index
+        self.steps = np.ascontiguousarray(np.einsum("bij,kj->bki", maps, chain.placement[1:, :3, 3]))
+        self.starts = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, start_local))
+        self.ends = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, end_local))
+        self.seg_index = np.ascontiguousarray(seg_index, dtype=np.int64)
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(starts, ends) of every segment, shapes (L, 3), at ``q``."""
-        theta = np.cumsum(q)
-        sin, vers = np.sin(theta)[:, None], 1.0 - np.cos(theta)[:, None]
-        a, b, c = self.steps
-        offsets = a + sin[:-1] * b + vers[:-1] * c  # R_{k-1} t_k, k = 2..n
-        origins = np.empty((theta.shape[0], 3))
-        origins[0] = self.base
-        np.cumsum(offsets, axis=0, out=origins[1:])
-        origins[1:] += self.base
-        j = self.seg_index
-        sj, vj, oj = sin[j], vers[j], origins[j]
-        a, b, c = self.starts
-        starts = oj + a + sj * b + vj * c
-        a, b, c = self.ends
-        return starts, oj + a + sj * b + vj * c
+        """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
+        return planar_segments(q, self.base, self.steps, self.starts, self.ends, self.seg_index)
 
 
 class Kinematics:
