@@ -323,3 +323,62 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
             ends[j, i] = origins[k, i] + (end_maps[0, j, i] + s * end_maps[1, j, i]
                                           + v * end_maps[2, j, i])
     return starts, ends
+
+
+# ------------------------------------------------------------------ joint limits
+@njit(cache=True)
+def _cap(q: float, limit: float, dt: float, toward: float) -> float:
+    """(limit - q)/dt, nudged by ulps so that q + cap dt lands on the limit's side of it."""
+    cap = (limit - q) / dt
+    for _ in range(4):
+        past = (q + cap * dt > limit) if toward < 0 else (q + cap * dt < limit)
+        if not past:
+            break
+        cap = np.nextafter(cap, toward)
+    return cap
+
+
+@njit(cache=True)
+def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
+                 middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
+                 max_velocity: float, dt: float, gain: float, smooth: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Velocity bounds and activations of :meth:`hyperik_pin.tasks.JointLimitTask.bounds`.
+
+    Args:
+        q: Joint angles (n,) [rad].
+        lower_limit, upper_limit, middle: The limits and their middle, 0 where unlimited.
+        band: Activation band per joint [rad] (> 0).
+        limited, locked: Joints with limits; joints held at zero velocity.
+
+    Returns:
+        (lower, upper, activation), shapes (n,).
+    """
+    n = q.shape[0]
+    lower = np.empty(n)
+    upper = np.empty(n)
+    activation = np.empty(n)
+    for i in range(n):
+        h_up = h_lo = 0.0
+        if limited[i]:
+            d_up, d_lo = upper_limit[i] - q[i], q[i] - lower_limit[i]
+            if smooth:  # eq. 3.12 with d_m = 0, d_i = band
+                width = max(band[i], 1e-12)
+                h_up = 0.5 * (1.0 + math.cos(math.pi * min(max(d_up / width, 0.0), 1.0)))
+                h_lo = 0.5 * (1.0 + math.cos(math.pi * min(max(d_lo / width, 0.0), 1.0)))
+            else:  # eq. 3.4
+                h_up = 1.0 if d_up < band[i] else 0.0
+                h_lo = 1.0 if d_lo < band[i] else 0.0
+        hi = (1.0 - h_up) * max_velocity
+        lo = (h_lo - 1.0) * max_velocity
+        if limited[i]:  # never step past a limit (Euler step, eq. 2.3)
+            hi = min(hi, _cap(q[i], upper_limit[i], dt, -np.inf))
+            lo = max(lo, _cap(q[i], lower_limit[i], dt, np.inf))
+        if lo > hi:  # narrow range or a start on the limit: meet inside the range
+            push = -gain * (q[i] - middle[i])
+            meet = min(max(push, (lower_limit[i] - q[i]) / dt), (upper_limit[i] - q[i]) / dt)
+            lo = hi = meet
+        if locked[i]:
+            lo = hi = 0.0
+        lower[i], upper[i], activation[i] = lo, hi, max(h_up, h_lo)
+    return lower, upper, activation

@@ -304,3 +304,62 @@ def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, see
         assert a.residual == pytest.approx(b.residual, abs=1e-9)
         assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
         assert a.damping == pytest.approx(b.damping, abs=1e-12)
+
+
+def _reference_bounds(task, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """JointLimitTask.bounds in plain numpy, the code the compiled loop replaced."""
+    from hyperik_pin.tasks.activation import binary_activation, cosine_activation
+
+    def cap(limit: np.ndarray, toward: float) -> np.ndarray:
+        out = (limit - q) / dt
+        for _ in range(4):
+            past = (q + out * dt > limit) if toward < 0 else (q + out * dt < limit)
+            out = np.where(past, np.nextafter(out, toward), out)
+        return out
+
+    limited = np.isfinite(task.lower)
+    lo_pos, hi_pos = np.where(limited, task.lower, 0.0), np.where(limited, task.upper, 0.0)
+    band = np.where(limited, np.minimum(task.band, 0.5 * (hi_pos - lo_pos)), 1.0)
+    act = cosine_activation if task.activation == "smooth" else binary_activation
+    h_up = act(hi_pos - q, 0.0, band) * limited
+    h_lo = act(q - lo_pos, 0.0, band) * limited
+    upper = (1.0 - h_up) * task.max_velocity
+    lower = (h_lo - 1.0) * task.max_velocity
+    upper = np.where(limited, np.minimum(upper, cap(hi_pos, -np.inf)), upper)
+    lower = np.where(limited, np.maximum(lower, cap(lo_pos, np.inf)), lower)
+    crossed = lower > upper
+    meet = np.clip(-task.gain * (q - 0.5 * (lo_pos + hi_pos)), (lo_pos - q) / dt, (hi_pos - q) / dt)
+    lower, upper = np.where(crossed, meet, lower), np.where(crossed, meet, upper)
+    if task.locked is not None:
+        lower, upper = np.where(task.locked, 0.0, lower), np.where(task.locked, 0.0, upper)
+    return lower, upper, np.maximum(h_up, h_lo)
+
+
+@pytest.mark.parametrize("activation", ["smooth", "binary"])
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_joint_bounds_equal_the_numpy_bounds(activation: str, seed: int) -> None:
+    """Joints inside, in the band, on and past a limit, unlimited, with ranges narrower
+    than one step, locked: the compiled bounds equal the plain numpy ones."""
+    from hyperik_pin.tasks import JointLimitTask
+
+    rng = np.random.default_rng(80_000 + seed)
+    n = 40
+    half = rng.uniform(0.001, 1.5, n)
+    centre = rng.uniform(-1.0, 1.0, n)
+    lower, upper = centre - half, centre + half
+    lower[:5], upper[:5] = -np.inf, np.inf
+    q = centre + half * rng.uniform(-1.2, 1.2, n)
+    q[5], q[6] = upper[5], lower[6]  # exactly on a limit
+    q[:5] = rng.uniform(-10, 10, 5)
+    locked = rng.random(n) < 0.1
+    task = JointLimitTask(lower, upper, band=float(rng.uniform(0.0, 0.3)), gain=0.3,
+                          max_velocity=float(rng.uniform(0.5, 3.0)), activation=activation,
+                          locked=locked)
+    dt = float(rng.choice([1e-3, 1e-2, 0.05]))
+    got = task.bounds(q, dt)
+    want = _reference_bounds(task, q, dt)
+    for a, b in zip((got.lower, got.upper, got.activation), want, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    limited = np.isfinite(lower) & ~locked  # and no step passes a limit (unless locked there)
+    assert np.all(q[limited] + got.upper[limited] * dt <= upper[limited] + 1e-12)
+    assert np.all(q[limited] + got.lower[limited] * dt >= lower[limited] - 1e-12)

@@ -29,19 +29,8 @@ from typing import Literal
 
 import numpy as np
 
+from .._kernels import joint_bounds
 from ..stack import FloatArray
-from .activation import binary_activation, cosine_activation
-
-
-def _position_cap(q: FloatArray, limit: FloatArray, dt: float, toward: float) -> FloatArray:
-    """(limit - q)/dt, nudged by ulps so that q + cap*dt lands on the limit's side of it."""
-    cap = (limit - q) / dt
-    for _ in range(4):
-        past = (q + cap * dt > limit) if toward < 0 else (q + cap * dt < limit)
-        if not past.any():
-            break
-        cap = np.where(past, np.nextafter(cap, toward), cap)
-    return cap
 
 
 @dataclass(frozen=True)
@@ -81,36 +70,31 @@ class JointLimitTask:
 
     @cached_property
     def _fixed(self) -> tuple[np.ndarray, FloatArray, FloatArray, FloatArray, FloatArray,
-                              FloatArray]:
+                              np.ndarray]:
         """What does not change from tick to tick: (limited, finite lower and upper
-        limits, their middle, the activation band, 1.0 where limited)."""
+        limits, their middle, the activation band, the locked joints)."""
         limited = np.isfinite(self.lower)
         lo_pos = np.where(limited, self.lower, 0.0)
         hi_pos = np.where(limited, self.upper, 0.0)
         band = np.minimum(self.band, 0.5 * (hi_pos - lo_pos))
+        locked = (np.zeros(limited.shape, dtype=bool) if self.locked is None
+                  else np.asarray(self.locked, dtype=bool))
         return (limited, lo_pos, hi_pos, 0.5 * (lo_pos + hi_pos), np.where(limited, band, 1.0),
-                limited.astype(float))
+                locked)
 
     def bounds(self, q: FloatArray, dt: float) -> JointVelocityBounds:
-        """Velocity bounds at ``q`` [rad] for a step of ``dt`` [s]."""
-        limited, lo_pos, hi_pos, mid, band_safe, on = self._fixed
-        act = cosine_activation if self.activation == "smooth" else binary_activation
-        # both limits in one call; the values are finite, so "* on" is an exact zero off
-        h_up, h_lo = act(np.stack((hi_pos - q, q - lo_pos)), 0.0, band_safe) * on
-        vmax = self.max_velocity
-        upper = (1.0 - h_up) * vmax
-        lower = (h_lo - 1.0) * vmax
-        # Never step past a limit (Euler step q + qdot dt, eq. 2.3).
-        upper = np.where(limited, np.minimum(upper, _position_cap(q, hi_pos, dt, -np.inf)), upper)
-        lower = np.where(limited, np.maximum(lower, _position_cap(q, lo_pos, dt, np.inf)), lower)
-        # Narrow ranges or a start on the limit: keep lower <= upper, inside the range.
-        crossed = lower > upper
-        if crossed.any():
-            push = -self.gain * (q - mid)
-            meet = np.clip(push, (lo_pos - q) / dt, (hi_pos - q) / dt)
-            lower = np.where(crossed, meet, lower)
-            upper = np.where(crossed, meet, upper)
-        if self.locked is not None:
-            lower = np.where(self.locked, 0.0, lower)
-            upper = np.where(self.locked, 0.0, upper)
-        return JointVelocityBounds(lower, upper, np.maximum(h_up, h_lo))
+        r"""Velocity bounds at ``q`` [rad] for a step of ``dt`` [s].
+
+        Per joint, with :math:`h^\pm` the activation of the distance to each limit over
+        the band: :math:`(h^- - 1)\dot q_{max} \le \dot q \le (1 - h^+)\dot q_{max}`,
+        capped so that the Euler step never passes a limit; where the two cross (a range
+        narrower than a step, a start on a limit) both become the push toward the middle,
+        clipped to the range; locked joints get zero. One compiled loop
+        (:func:`hyperik_pin._kernels.joint_bounds`).
+        """
+        limited, lo_pos, hi_pos, mid, band_safe, locked = self._fixed
+        lower, upper, activation = joint_bounds(
+            np.ascontiguousarray(q, dtype=float), lo_pos, hi_pos, mid, band_safe, limited,
+            locked, float(self.max_velocity), float(dt), float(self.gain),
+            self.activation == "smooth")
+        return JointVelocityBounds(lower, upper, activation)
