@@ -382,3 +382,61 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
             lo = hi = 0.0
         lower[i], upper[i], activation[i] = lo, hi, max(h_up, h_lo)
     return lower, upper, activation
+
+
+@njit(cache=True)
+def critical_pairs(clearance: np.ndarray, link_points: np.ndarray, obstacle_points: np.ndarray,
+                   normals: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each obstacle's nearest link (the first of ties; a NaN counts as nearest, as in
+    ``np.argmin``), its clearance and its pair's points and normal; link -1 where the
+    clearance is not finite (the points are then those of the argmin, as in numpy)."""
+    n_obs, n_links = clearance.shape
+    best = np.empty(n_obs)
+    link = np.empty(n_obs, dtype=np.int64)
+    p_link = np.empty((n_obs, 3))
+    p_obs = np.empty((n_obs, 3))
+    normal = np.empty((n_obs, 3))
+    for k in range(n_obs):
+        j = 0
+        for i in range(n_links):
+            d = clearance[k, i]
+            if math.isnan(d):
+                j = i
+                break
+            if d < clearance[k, j]:
+                j = i
+        best[k] = clearance[k, j]
+        link[k] = j if math.isfinite(best[k]) else -1
+        for c in range(3):
+            p_link[k, c] = link_points[k, j, c]
+            p_obs[k, c] = obstacle_points[k, j, c]
+            normal[k, c] = normals[k, j, c]
+    return best, link, p_link, p_obs, normal
+
+
+@njit(cache=True)
+def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndarray,
+                      joint_jacobian: np.ndarray, support: np.ndarray) -> np.ndarray:
+    r""":math:`d^T J_p = d^T v_j + (p \times d)^T \omega_j` of points fixed to links, masked by
+    the joints that support each link (:meth:`hyperik_pin.Kinematics.reduced_jacobians`).
+
+    Args:
+        points, directions: (m, 3) [m], unit directions.
+        links: Link of each point, shape (m,).
+        joint_jacobian: World-frame joint Jacobian [v at the origin; ω], shape (6, n).
+        support: True where a joint moves a link, shape (L, n).
+    """
+    m, n = points.shape[0], joint_jacobian.shape[1]
+    out = np.zeros((m, n))
+    for r in range(m):
+        px, py, pz = points[r, 0], points[r, 1], points[r, 2]
+        dx, dy, dz = directions[r, 0], directions[r, 1], directions[r, 2]
+        cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx  # p x d
+        link = links[r]
+        for j in range(n):
+            if support[link, j]:
+                out[r, j] = (dx * joint_jacobian[0, j] + dy * joint_jacobian[1, j]
+                             + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
+                             + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
+    return out

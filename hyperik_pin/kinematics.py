@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._kernels import planar_segments
+from ._kernels import reduced_jacobians as _reduced_jacobians
 from .model import RobotModel
 from .stack import FloatArray
 
@@ -221,16 +222,11 @@ class Kinematics:
         r""":math:`d^T J_p` for points fixed to links, eq. (3.8), shape (m, nv).
 
         With :math:`v_p = v_j + \omega_j \times p`:
-        :math:`d^T v_p = d^T v_j + \omega_j^T (p \times d)`, two matrix products.
+        :math:`d^T v_p = d^T v_j + \omega_j^T (p \times d)`, one compiled loop.
         """
-        jac = self.joint_jacobian  # (6, nv), world frame
-        pxd = np.empty_like(points)
-        pxd[:, 0] = points[:, 1] * directions[:, 2] - points[:, 2] * directions[:, 1]
-        pxd[:, 1] = points[:, 2] * directions[:, 0] - points[:, 0] * directions[:, 2]
-        pxd[:, 2] = points[:, 0] * directions[:, 1] - points[:, 1] * directions[:, 0]
-        out = directions @ jac[:3] + pxd @ jac[3:]
-        out *= self.robot.segments.support[links]
-        return out
+        return _reduced_jacobians(np.ascontiguousarray(points), np.ascontiguousarray(links),
+                                  np.ascontiguousarray(directions), self.joint_jacobian,
+                                  self.robot.segments.support)
 
     def point_jacobians(self, points: FloatArray, links: np.ndarray) -> FloatArray:
         r"""Linear Jacobians of points fixed to links, thesis (3.7).

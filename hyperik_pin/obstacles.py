@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import sphere_pairs
+from ._kernels import critical_pairs, sphere_pairs
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -658,9 +658,6 @@ class ObstacleState:
         if pairs.clearance.shape[1] == 0 or n_obs == 0:
             z = np.zeros((n_obs, 3))
             return ObstacleState(np.full(n_obs, np.inf), np.full(n_obs, -1), z, z, z, pairs)
-        link = np.argmin(pairs.clearance, axis=1)
-        rows = np.arange(n_obs)
-        clearance = pairs.clearance[rows, link]
-        link = np.where(np.isfinite(clearance), link, -1)
-        return ObstacleState(clearance, link, pairs.link_points[rows, link],
-                             pairs.obstacle_points[rows, link], pairs.normals[rows, link], pairs)
+        clearance, link, link_point, obstacle_point, normal = critical_pairs(
+            pairs.clearance, pairs.link_points, pairs.obstacle_points, pairs.normals)
+        return ObstacleState(clearance, link, link_point, obstacle_point, normal, pairs)

@@ -620,3 +620,25 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
         assert gap @ normal == pytest.approx(pairs.clearance[k, link], abs=1e-9)
     far = ~with_points  # far pairs keep zero points: their cost is not paid
     assert not pairs.normals[far].any() and not pairs.link_points[far].any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_critical_pairs_follow_argmin(seed: int) -> None:
+    """ObstacleState.from_pairs (compiled) against np.argmin: ties go to the first link,
+    an obstacle with no finite clearance gets link -1, a NaN counts as nearest."""
+    rng = np.random.default_rng(900 + seed)
+    clearance = np.round(rng.uniform(-0.1, 0.5, (7, 9)), 1)  # many ties
+    clearance[1] = np.inf
+    clearance[2, 4] = np.nan
+    points = [rng.normal(size=(7, 9, 3)) for _ in range(3)]
+    pairs = PairDistances(clearance, *points, clearance < 0.1)
+    state = ObstacleState.from_pairs(pairs)
+    link = np.argmin(clearance, axis=1)
+    rows = np.arange(7)
+    np.testing.assert_array_equal(state.clearance, clearance[rows, link])
+    np.testing.assert_array_equal(state.critical_link,
+                                  np.where(np.isfinite(clearance[rows, link]), link, -1))
+    assert state.critical_link[1] == -1 and state.critical_link[2] == -1
+    for got, want in zip((state.link_point, state.obstacle_point, state.normal), points,
+                         strict=True):
+        np.testing.assert_array_equal(got, want[rows, link])
