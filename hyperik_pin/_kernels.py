@@ -140,7 +140,7 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
 def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
                        proj: np.ndarray) -> np.ndarray:
     """``Σ w_i u_i u_iᵀ N`` over the rows of ``diag(h)⁻¹ a N`` made orthonormal in order of
-    decreasing share (Gram-Schmidt); see ``RecursiveSolver._solve_stack``."""
+    decreasing share (Gram-Schmidt); see ``RecursiveSolver.solve``."""
     n = proj.shape[1]
     on = np.flatnonzero(weights > 0.0)
     rows = np.empty((on.shape[0], a.shape[1]))
@@ -168,7 +168,7 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
 def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weights: np.ndarray,
           exact: bool, weighted: bool, epsilon: float, max_damping: float
           ) -> tuple[np.ndarray, np.ndarray, int, float, float]:
-    """One level's increment and the projector passed below (``RecursiveSolver._solve_stack``)."""
+    """One level's increment and the projector passed below (``RecursiveSolver.solve``)."""
     n = qdot.shape[0]
     partial = False
     share = np.ones(weights.shape[0])
@@ -195,7 +195,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
            upper: np.ndarray, weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
            max_damping: float, max_passes: int
            ) -> tuple[np.ndarray, np.ndarray, int, float, float, int]:
-    """One level with saturation in the null space and task scaling (``RecursiveSolver._solve_stack``)."""
+    """One level with saturation in the null space and task scaling (``RecursiveSolver.solve``)."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -242,7 +242,7 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
                 lower: np.ndarray, upper: np.ndarray, exact: bool, weighted: bool, epsilon: float,
                 max_damping: float, max_passes: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """One pass down a stack of K levels (``RecursiveSolver._solve_stack``).
+    """One pass down a stack of K levels (``RecursiveSolver.solve``).
 
     Args:
         a, b, weights: Every level's activation-weighted rows, targets and row weights,
@@ -440,3 +440,102 @@ def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndar
                              + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
                              + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
     return out
+
+
+@njit(cache=True)
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(v @ v) if v.shape[0] else 0.0
+
+
+@njit(cache=True)
+def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarray,
+                    in_c: np.ndarray, in_lo: np.ndarray, in_hi: np.ndarray, in_off: np.ndarray,
+                    lower: np.ndarray, upper: np.ndarray, exact: bool, weighted: bool,
+                    epsilon: float, max_damping: float, max_saturation_passes: int,
+                    max_inequality_passes: int, inequality_tolerance: float):  # type: ignore[no-untyped-def]
+    """A whole recursive solve (``RecursiveSolver.solve``): passes down the stack, with the
+    inequality rows the result violates held at their bound and the stack solved again
+    (the highest violated level first), and the figures of the report.
+
+    Args:
+        eq_a, eq_b, eq_w, eq_off: Every level's activation-weighted equality rows (R, n),
+            targets (R,), activations (R,); level k is rows ``eq_off[k]:eq_off[k + 1]``.
+        in_c, in_lo, in_hi, in_off: Every level's inequality rows (P, n) and bounds (P,),
+            level k is rows ``in_off[k]:in_off[k + 1]``.
+        lower, upper: Velocity bounds (n,).
+
+    Returns:
+        (qdot clipped to the bounds, rank (K,), σ_min (K,), λ (K,), saturation passes,
+        equality residual ``|A qdot - b|`` (K,), ``|b|`` (K,), inequality slack
+        ``|max(0, l - C qdot, C qdot - u)|`` (K,), rows that acted (activated equality rows
+        and held inequality rows) (K,)).
+    """
+    n = lower.shape[0]
+    n_levels = eq_off.shape[0] - 1
+    n_in = in_c.shape[0]
+    active = np.zeros(n_in, dtype=np.bool_)
+    values = np.zeros(n_in)
+    passes = 0
+    qdot = np.zeros(n)
+    ranks = np.zeros(n_levels, dtype=np.int64)
+    smins = np.zeros(n_levels)
+    damps = np.zeros(n_levels)
+    for _ in range(max_inequality_passes):
+        rows = eq_a.shape[0] + int(np.count_nonzero(active))
+        a = np.empty((rows, n))
+        b = np.empty(rows)
+        w = np.empty(rows)
+        off = np.zeros(n_levels + 1, dtype=np.int64)
+        r = 0
+        for k in range(n_levels):
+            for i in range(eq_off[k], eq_off[k + 1]):
+                a[r] = eq_a[i]
+                b[r], w[r] = eq_b[i], eq_w[i]
+                r += 1
+            for i in range(in_off[k], in_off[k + 1]):
+                if active[i]:
+                    a[r] = in_c[i]
+                    b[r], w[r] = values[i], 1.0
+                    r += 1
+            off[k + 1] = r
+        qdot, ranks, smins, damps, used = solve_stack(a, b, w, off, lower, upper, exact, weighted,
+                                                      epsilon, max_damping, max_saturation_passes)
+        passes += used
+        added = False
+        for k in range(n_levels):
+            lo, hi = in_off[k], in_off[k + 1]
+            if hi == lo:
+                continue
+            rate = np.ascontiguousarray(in_c[lo:hi]) @ qdot
+            for j in range(hi - lo):
+                i = lo + j
+                below, above = in_lo[i] - rate[j], rate[j] - in_hi[i]
+                if not active[i] and max(below, above) > inequality_tolerance:
+                    active[i] = True
+                    values[i] = in_lo[i] if below > above else in_hi[i]
+                    added = True
+            if added:
+                break  # the highest violated level first, then solve again
+        if not added:
+            break
+    qdot = np.minimum(np.maximum(qdot, lower), upper)  # rounding only
+    residual = np.zeros(n_levels)
+    target_norm = np.zeros(n_levels)
+    slack = np.zeros(n_levels)
+    for k in range(n_levels):
+        lo, hi = eq_off[k], eq_off[k + 1]
+        if hi > lo:
+            residual[k] = _norm(np.ascontiguousarray(eq_a[lo:hi]) @ qdot - eq_b[lo:hi])
+            target_norm[k] = _norm(eq_b[lo:hi])
+        lo, hi = in_off[k], in_off[k + 1]
+        if hi > lo:
+            rate = np.ascontiguousarray(in_c[lo:hi]) @ qdot
+            excess = np.maximum(0.0, np.maximum(in_lo[lo:hi] - rate, rate - in_hi[lo:hi]))
+            slack[k] = _norm(excess)
+    n_active = np.zeros(n_levels, dtype=np.int64)  # rows that acted: activated or held
+    for k in range(n_levels):
+        for i in range(eq_off[k], eq_off[k + 1]):
+            n_active[k] += eq_w[i] > 0.0
+        for i in range(in_off[k], in_off[k + 1]):
+            n_active[k] += active[i]
+    return qdot, ranks, smins, damps, passes, residual, target_norm, slack, n_active

@@ -66,7 +66,7 @@ class ControllerSettings:
         activation_projector: ``full`` | ``weighted``, recursive solvers: what a partly
             active row (0 < α < 1) takes from the levels below: its whole direction (the
             exact projector; a link that has just entered d_i is held there) or the share
-            its damped increment achieves (``RecursiveSolver._solve_stack``).
+            its damped increment achieves (``RecursiveSolver.solve``).
         damping_epsilon, damping_max: Damped pseudo-inverse settings.
         qp_backend: Backend of ``hqp``.
     """

@@ -19,8 +19,14 @@ import pytest
 import hyperik_pin as hk
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
+from hyperik_pin.solvers.base import LevelReport, Solution
 from hyperik_pin.solvers.linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
-from hyperik_pin.solvers.recursive import ExactSolver, RecursiveSolver, SuccessiveSolver
+from hyperik_pin.solvers.recursive import (
+    ExactSolver,
+    RecursiveSolver,
+    SuccessiveSolver,
+    level_status,
+)
 from hyperik_pin.stack import StackProblem
 
 
@@ -95,8 +101,58 @@ class ReferenceDistances(DistanceEngine):
 
 
 class ReferenceLevels(RecursiveSolver):
-    """The recursive solvers' pass down the stack in plain numpy, level by level (the
-    code the compiled ``_kernels.solve_stack`` replaced)."""
+    """The recursive solvers in plain numpy, level by level, and their report (the code
+    the compiled ``_kernels.solve_recursive`` replaced)."""
+
+    def solve(self, problem: StackProblem) -> Solution:
+        levels = problem.levels
+        weighted = [(lv.equalities.activation[:, None] * lv.equalities.matrix,
+                     lv.equalities.activation * lv.equalities.target) for lv in levels]
+        active = [np.zeros(lv.inequalities.rows, dtype=bool) for lv in levels]
+        values = [np.zeros(lv.inequalities.rows) for lv in levels]
+        passes = 0
+        for _ in range(self.max_inequality_passes):
+            qdot, diags, used = self._solve_stack(problem, weighted, active, values)
+            passes += used
+            added = False
+            for k, level in enumerate(levels):
+                ineq = level.inequalities
+                if ineq.rows == 0:
+                    continue
+                rate = ineq.matrix @ qdot
+                below, above = ineq.lower - rate, rate - ineq.upper
+                new = np.where(active[k], -np.inf, np.maximum(below, above)) > self.inequality_tolerance
+                if new.any():
+                    active[k] |= new
+                    values[k] = np.where(new, np.where(below > above, ineq.lower, ineq.upper),
+                                         values[k])
+                    added = True
+                    break
+            if not added:
+                break
+        qdot = np.minimum(np.maximum(qdot, problem.lower), problem.upper)
+        saturated = (qdot >= problem.upper - 1e-9) | (qdot <= problem.lower + 1e-9)
+        finite = int(np.isfinite(problem.lower).sum() + np.isfinite(problem.upper).sum())
+        reports = [LevelReport("joint_limits", finite, int(saturated.sum()),
+                               problem.nv - int(saturated.sum()), 0.0, 0.0, 0.0, "ok", passes)]
+        for k, (level, (rank, smin, damp), (a, b)) in enumerate(
+                zip(levels, diags, weighted, strict=True)):
+            eq, ineq = level.equalities, level.inequalities
+            residual = float(np.linalg.norm(a @ qdot - b)) if eq.rows else 0.0
+            status = level_status(residual, float(np.linalg.norm(b)), eq.rows + ineq.rows)
+            if ineq.rows:
+                rate = ineq.matrix @ qdot
+                slack = float(np.linalg.norm(np.maximum(0.0, np.maximum(ineq.lower - rate,
+                                                                         rate - ineq.upper))))
+                if slack > self.infeasible_tolerance:
+                    status = "infeasible"
+                elif slack > self.inequality_tolerance and status == "ok":
+                    status = "degraded"
+                residual = max(residual, slack)
+            acted = int(np.count_nonzero(eq.activation > 0)) + int(np.count_nonzero(active[k]))
+            reports.append(LevelReport(level.name, eq.rows + ineq.rows, acted, rank, smin, damp,
+                                       residual, status, passes))
+        return Solution(qdot, tuple(reports), saturated)
 
     def _solve_stack(self, problem: StackProblem, weighted: list, active: list,
                      values: list) -> tuple[np.ndarray, list, int]:
@@ -299,8 +355,10 @@ def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, see
     np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-9)
     solved = sum(1 for level in levels if level.equalities.rows or level.inequalities.rows)
     assert got.levels[0].iterations > solved  # joints were saturated and levels solved again
+    np.testing.assert_array_equal(got.saturated, want.saturated)
     for a, b in zip(got.levels, want.levels, strict=True):
-        assert (a.name, a.rank, a.status, a.iterations) == (b.name, b.rank, b.status, b.iterations)
+        assert (a.name, a.rows, a.active, a.rank, a.status, a.iterations) == (
+            b.name, b.rows, b.active, b.rank, b.status, b.iterations)
         assert a.residual == pytest.approx(b.residual, abs=1e-9)
         assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
         assert a.damping == pytest.approx(b.damping, abs=1e-12)

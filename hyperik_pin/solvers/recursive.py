@@ -16,7 +16,7 @@ with small activation fade out continuously. The projector passed to the levels 
 the exact one of the rank-truncated SVD (``activation_projector="full"``): a row takes its
 whole direction from them as soon as its activation is non-zero. With ``"weighted"`` a
 partly active row takes only the share its damped increment achieves (see
-:meth:`RecursiveSolver._solve_stack`), which lets the levels below move a link that has just
+:meth:`RecursiveSolver.solve`), which lets the levels below move a link that has just
 entered an obstacle's influence distance (the prototype's local minimum); lower levels
 then disturb partly active rows by design.
 
@@ -34,22 +34,16 @@ solved again. A level whose inequalities stay violated is reported ``infeasible`
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Literal
 
 import numpy as np
 
-from .._kernels import solve_stack
+from .._kernels import solve_recursive
 from ..exceptions import SolverError
-from ..stack import FloatArray, StackProblem
+from ..stack import StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
 from .registry import register_solver
-
-
-def _norm(v: FloatArray) -> float:
-    """Euclidean norm of a vector (what ``np.linalg.norm`` computes, without its checks)."""
-    return math.sqrt(float(v @ v))
 
 
 def level_status(residual: float, target_norm: float, rows: int,
@@ -72,7 +66,7 @@ class RecursiveSolver(Solver):
             level is reported ``infeasible`` (below it, ``degraded``: a damped row met
             almost exactly).
         activation_projector: ``"full"`` (default) or ``"weighted"``: what a partly active
-            row removes from the levels below (see :meth:`_solve_stack`).
+            row removes from the levels below (see :meth:`solve`).
     """
 
     variant: Literal["exact", "successive"] = "exact"
@@ -93,46 +87,10 @@ class RecursiveSolver(Solver):
         self.infeasible_tolerance = infeasible_tolerance
 
     def solve(self, problem: StackProblem) -> Solution:
-        start = time.perf_counter()
-        levels = problem.levels
-        # the activation-weighted equality rows (A, b) of every level: solve and report
-        weighted = [(lv.equalities.activation[:, None] * lv.equalities.matrix,
-                     lv.equalities.activation * lv.equalities.target) for lv in levels]
-        active = [np.zeros(lv.inequalities.rows, dtype=bool) for lv in levels]
-        values = [np.zeros(lv.inequalities.rows) for lv in levels]
-        passes = 0
-        for _ in range(self.max_inequality_passes):
-            qdot, diags, used = self._solve_stack(problem, weighted, active, values)
-            passes += used
-            added = False
-            for k, level in enumerate(levels):
-                ineq = level.inequalities
-                if ineq.rows == 0:
-                    continue
-                rate = ineq.matrix @ qdot
-                below, above = ineq.lower - rate, rate - ineq.upper
-                violation = np.where(active[k], -np.inf, np.maximum(below, above))
-                new = violation > self.inequality_tolerance
-                if new.any():
-                    active[k] |= new
-                    values[k] = np.where(new, np.where(below > above, ineq.lower, ineq.upper),
-                                         values[k])
-                    added = True
-                    break  # the highest violated level first, then solve again
-            if not added:
-                break
-        qdot = np.minimum(np.maximum(qdot, problem.lower), problem.upper)  # rounding only
-        elapsed = time.perf_counter() - start
-        return self._report(problem, qdot, diags, weighted, active, passes, elapsed)
+        """One tick's solve, in one compiled call (:func:`hyperik_pin._kernels.solve_recursive`).
 
-    def _solve_stack(self, problem: StackProblem, weighted: list[tuple[FloatArray, FloatArray]],
-                     active: list[np.ndarray], values: list[FloatArray]
-                     ) -> tuple[FloatArray, list[tuple[int, float, float]], int]:
-        """One pass down the stack: (qdot, per-level (rank, σ_min, λ), saturation passes).
-
-        Level k's rows are its activation-weighted equalities ``weighted[k]`` (weights h),
-        then its ``active`` inequality rows held at ``values`` (weight 1). The pass itself,
-        level by level, is the compiled :func:`hyperik_pin._kernels.solve_stack`:
+        A pass goes down the stack level by level. Level k's rows are its activation-
+        weighted equalities (weights h), then the inequality rows held at a bound (weight 1):
 
         - Level 1, the bounds: start from the bounded point nearest to zero; joints whose
           bounds exclude zero (measured past a limit) are fixed there.
@@ -150,56 +108,54 @@ class RecursiveSolver(Solver):
           through the remaining null space and the level is solved again without it; what
           still exceeds the bounds at the end is scaled down (task scaling), counting only
           joints the candidate really pushes past a bound.
-        """
-        n = problem.nv
-        rows, targets, weights, offsets = [], [], [], [0]
-        for k, level in enumerate(problem.levels):
-            a, b = weighted[k]
-            rows.append(a)
-            targets.append(b)
-            weights.append(level.equalities.activation)
-            held = int(np.count_nonzero(active[k]))
-            if held:
-                rows.append(level.inequalities.matrix[active[k]])
-                targets.append(values[k][active[k]])
-                weights.append(np.ones(held))
-            offsets.append(offsets[-1] + a.shape[0] + held)
-        qdot, ranks, smins, damps, passes = solve_stack(
-            np.concatenate(rows).reshape(-1, n), np.concatenate(targets),
-            np.concatenate(weights), np.asarray(offsets, dtype=np.int64), problem.lower,
-            problem.upper, self.variant == "exact", self.weighted, self.epsilon,
-            self.max_damping, self.max_saturation_passes)
-        diags = list(zip(ranks.tolist(), smins.tolist(), damps.tolist(), strict=True))
-        return qdot, diags, int(passes)
 
-    def _report(self, problem: StackProblem, qdot: FloatArray,
-                diags: list[tuple[int, float, float]],
-                weighted: list[tuple[FloatArray, FloatArray]], active: list[np.ndarray],
-                passes: int, elapsed: float) -> Solution:
+        After a pass, the inequality rows of the highest level that the result violates
+        are held at their violated bound and the stack is solved again.
+        """
+        start = time.perf_counter()
+        levels = problem.levels
         n = problem.nv
+        eqs = [lv.equalities for lv in levels]
+        ineqs = [lv.inequalities for lv in levels]
+        eq_w = np.concatenate([eq.activation for eq in eqs]) if eqs else np.zeros(0)
+        eq_a = (np.concatenate([eq.matrix for eq in eqs]).reshape(-1, n) if eqs
+                else np.zeros((0, n))) * eq_w[:, None]
+        eq_b = (np.concatenate([eq.target for eq in eqs]) if eqs else np.zeros(0)) * eq_w
+        eq_off = np.cumsum([0] + [eq.rows for eq in eqs])
+        in_off = np.cumsum([0] + [ineq.rows for ineq in ineqs])
+        if in_off[-1]:
+            in_c = np.concatenate([ineq.matrix for ineq in ineqs]).reshape(-1, n)
+            in_lo = np.concatenate([ineq.lower for ineq in ineqs])
+            in_hi = np.concatenate([ineq.upper for ineq in ineqs])
+        else:
+            in_c, in_lo, in_hi = np.zeros((0, n)), np.zeros(0), np.zeros(0)
+        (qdot, ranks, smins, damps, passes, residual, target_norm, slack,
+         acted) = solve_recursive(
+            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, problem.lower, problem.upper,
+            self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
+            self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance)
+        elapsed = time.perf_counter() - start
         lower, upper = problem.lower, problem.upper
         saturated = (qdot >= upper - 1e-9) | (qdot <= lower + 1e-9)
+        n_sat = int(np.count_nonzero(saturated))
         finite = int(np.count_nonzero(np.isfinite(lower)) + np.count_nonzero(np.isfinite(upper)))
-        reports = [LevelReport("joint_limits", finite, int(np.count_nonzero(saturated)),
-                               n - int(np.count_nonzero(saturated)), 0.0, 0.0, 0.0, "ok",
+        passes = int(passes)
+        reports = [LevelReport("joint_limits", finite, n_sat, n - n_sat, 0.0, 0.0, 0.0, "ok",
                                passes, elapsed)]
-        for k, (level, (rank, smin, damp), (a, b)) in enumerate(
-                zip(problem.levels, diags, weighted, strict=True)):
-            eq, ineq = level.equalities, level.inequalities
-            residual = _norm(a @ qdot - b) if eq.rows else 0.0
-            status = level_status(residual, _norm(b), eq.rows + ineq.rows)
+        for k, (eq, ineq) in enumerate(zip(eqs, ineqs, strict=True)):
+            rows = eq.rows + ineq.rows
+            res = float(residual[k])
+            status = level_status(res, float(target_norm[k]), rows)
             if ineq.rows:
-                rate = ineq.matrix @ qdot
-                excess = np.maximum(0.0, np.maximum(ineq.lower - rate, rate - ineq.upper))
-                slack = _norm(excess)
-                if slack > self.infeasible_tolerance:
+                gap = float(slack[k])
+                if gap > self.infeasible_tolerance:
                     status = "infeasible"
-                elif slack > self.inequality_tolerance and status == "ok":
+                elif gap > self.inequality_tolerance and status == "ok":
                     status = "degraded"  # met up to the damping of a near-singular row
-                residual = max(residual, slack)
-            rows_active = int(np.count_nonzero(eq.activation > 0)) + int(np.count_nonzero(active[k]))
-            reports.append(LevelReport(level.name, eq.rows + ineq.rows, rows_active, rank, smin,
-                                       damp, residual, status, passes, 0.0))
+                res = max(res, gap)
+            reports.append(LevelReport(levels[k].name, rows, int(acted[k]), int(ranks[k]),
+                                       float(smins[k]), float(damps[k]), res, status, passes,
+                                       0.0))
         return Solution(qdot, tuple(reports), saturated)
 
 
