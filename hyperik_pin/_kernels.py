@@ -385,18 +385,19 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
 
 
 @njit(cache=True)
-def critical_pairs(clearance: np.ndarray, link_points: np.ndarray, obstacle_points: np.ndarray,
-                   normals: np.ndarray
+def critical_pairs(clearance: np.ndarray, point_index: np.ndarray, link_points: np.ndarray,
+                   obstacle_points: np.ndarray, normals: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each obstacle's nearest link (the first of ties; a NaN counts as nearest, as in
-    ``np.argmin``), its clearance and its pair's points and normal; link -1 where the
-    clearance is not finite (the points are then those of the argmin, as in numpy)."""
+    ``np.argmin``), its clearance and its pair's points and normal (rows ``point_index``
+    of the pair arrays; zero for a pair without points); link -1 where the clearance is
+    not finite."""
     n_obs, n_links = clearance.shape
     best = np.empty(n_obs)
     link = np.empty(n_obs, dtype=np.int64)
-    p_link = np.empty((n_obs, 3))
-    p_obs = np.empty((n_obs, 3))
-    normal = np.empty((n_obs, 3))
+    p_link = np.zeros((n_obs, 3))
+    p_obs = np.zeros((n_obs, 3))
+    normal = np.zeros((n_obs, 3))
     for k in range(n_obs):
         j = 0
         for i in range(n_links):
@@ -408,10 +409,12 @@ def critical_pairs(clearance: np.ndarray, link_points: np.ndarray, obstacle_poin
                 j = i
         best[k] = clearance[k, j]
         link[k] = j if math.isfinite(best[k]) else -1
-        for c in range(3):
-            p_link[k, c] = link_points[k, j, c]
-            p_obs[k, c] = obstacle_points[k, j, c]
-            normal[k, c] = normals[k, j, c]
+        row = point_index[k, j]
+        if row >= 0:
+            for c in range(3):
+                p_link[k, c] = link_points[row, c]
+                p_obs[k, c] = obstacle_points[row, c]
+                normal[k, c] = normals[row, c]
     return best, link, p_link, p_obs, normal
 
 

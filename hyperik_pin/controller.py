@@ -409,8 +409,8 @@ class Controller:
         obs, links = np.nonzero(pairs.near)
         if obs.size == 0:
             return None
-        jd = self.kinematics.reduced_jacobians(pairs.link_points[obs, links], links,
-                                               pairs.normals[obs, links])
+        points, _, normals = pairs.points(obs, links)
+        jd = self.kinematics.reduced_jacobians(points, links, normals)
         return obs, pairs.clearance[obs, links], jd
 
     def _clearance_infeasible(self, predicted: tuple[np.ndarray, FloatArray, FloatArray] | None,

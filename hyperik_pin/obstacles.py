@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -234,23 +235,72 @@ def shell_rim_points(obs: Obstacle, samples: int = 48) -> FloatArray:
 
 @dataclass(frozen=True)
 class PairDistances:
-    """Distances of every (obstacle, link) pair.
+    """Distances of every (obstacle, link) pair, and the critical points of those that need them.
+
+    The clearance of every pair is computed; the critical points only for the pairs within
+    the influence distance and for each obstacle's nearest links (ties included), so that
+    their cost grows with the near pairs, not with all pairs. They are stored once per such
+    pair, not as (O, L, 3) arrays.
 
     Attributes:
         clearance: Signed clearance [m], shape (O, L); ``inf`` for excluded pairs.
-        link_points: Critical point on each link [m], shape (O, L, 3).
-        obstacle_points: Matching point on the obstacle [m], shape (O, L, 3).
-        normals: Unit direction increasing the clearance, shape (O, L, 3).
-            The three are filled for the near pairs and for each obstacle's nearest
-            link; elsewhere they are zero (only the clearance of a far pair is computed).
         near: Pairs within the influence distance that went to the narrow phase, (O, L).
+        point_index: Row of each pair in the three arrays below, -1 where its points were
+            not computed, shape (O, L).
+        pair_link_points: Critical point on the link [m], shape (m, 3).
+        pair_obstacle_points: Matching point on the obstacle [m], shape (m, 3).
+        pair_normals: Unit direction increasing the clearance, shape (m, 3).
     """
 
     clearance: FloatArray
-    link_points: FloatArray
-    obstacle_points: FloatArray
-    normals: FloatArray
     near: np.ndarray
+    point_index: np.ndarray
+    pair_link_points: FloatArray
+    pair_obstacle_points: FloatArray
+    pair_normals: FloatArray
+
+    @staticmethod
+    def from_dense(clearance: FloatArray, link_points: FloatArray, obstacle_points: FloatArray,
+                   normals: FloatArray, near: np.ndarray) -> PairDistances:
+        """Every pair with points, from (O, L) clearances and (O, L, 3) points."""
+        index = np.arange(clearance.size, dtype=np.int64).reshape(clearance.shape)
+        return PairDistances(clearance, near, index, link_points.reshape(-1, 3),
+                             obstacle_points.reshape(-1, 3), normals.reshape(-1, 3))
+
+    def points(self, obstacles: np.ndarray, links: np.ndarray
+               ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(link points, obstacle points, normals) of the pairs (obstacles[j], links[j]),
+        shapes (j, 3); every pair must have points (the near pairs and each obstacle's
+        nearest link do)."""
+        rows = self.point_index[obstacles, links]
+        if rows.size and int(rows.min()) < 0:
+            j = int(np.argmin(rows))
+            raise ValueError(f"pair (obstacle {int(obstacles[j])}, link {int(links[j])}) has no "
+                             "critical points: only near pairs and each obstacle's nearest "
+                             "link have them")
+        return self.pair_link_points[rows], self.pair_obstacle_points[rows], self.pair_normals[rows]
+
+    def _dense(self, values: FloatArray) -> FloatArray:
+        out = np.zeros(self.clearance.shape + (3,))
+        has = self.point_index >= 0
+        out[has] = values[self.point_index[has]]
+        return out
+
+    @cached_property
+    def link_points(self) -> FloatArray:
+        """Critical points on the links, shape (O, L, 3), zero where not computed (for
+        inspection; the control tick reads :meth:`points`)."""
+        return self._dense(self.pair_link_points)
+
+    @cached_property
+    def obstacle_points(self) -> FloatArray:
+        """Critical points on the obstacles, shape (O, L, 3), zero where not computed."""
+        return self._dense(self.pair_obstacle_points)
+
+    @cached_property
+    def normals(self) -> FloatArray:
+        """Unit normals, shape (O, L, 3), zero where not computed."""
+        return self._dense(self.pair_normals)
 
 
 def _unit(v: FloatArray, fallback: FloatArray) -> FloatArray:
@@ -557,9 +607,7 @@ class DistanceEngine:
         """
         n_obs, n_links = len(self.obstacles), starts.shape[0]
         clearance = np.full((n_obs, n_links), np.inf)
-        link_pts = np.zeros((n_obs, n_links, 3))
-        obs_pts = np.zeros((n_obs, n_links, 3))
-        normals = np.zeros((n_obs, n_links, 3))
+        found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
             clear, s, link, n, p_link, p_obs = sphere_pairs(
@@ -567,8 +615,7 @@ class DistanceEngine:
                 self._round_influence, self._round_closed)
             clearance[self._round] = clear
             if s.size:
-                k = self._round[s]
-                normals[k, link], link_pts[k, link], obs_pts[k, link] = n, p_link, p_obs
+                found.append((self._round[s], link, p_link, p_obs, n))
         if self._planes.size:
             rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
             rel1 = ends[None] - self._plane_points[:, None, :]
@@ -583,27 +630,42 @@ class DistanceEngine:
                 lo0, lo1 = h0[rows, link], h1[rows, link]
                 lower = np.where((lo1 < lo0)[:, None], ends[link], starts[link])
                 n = self._plane_normals[rows]
-                normals[k, link] = n
-                link_pts[k, link] = lower - r[link, None] * n
-                obs_pts[k, link] = lower - np.minimum(lo0, lo1)[:, None] * n
+                found.append((k, link, lower - r[link, None] * n,
+                              lower - np.minimum(lo0, lo1)[:, None] * n, n))
         for k in self._multi_zone_shells:  # rare: per-link reference path
             clearance[k] = -np.inf
         clearance[self.excluded] = np.inf
+        every_link = np.arange(n_links)
         for k in self._shells:
             d, p_link, p_obs, n = self._attractive_all(k, self.obstacles[k], starts, ends)
             d[self.excluded[k]] = np.inf
-            clearance[k], link_pts[k], obs_pts[k], normals[k] = d, p_link, p_obs, n
+            clearance[k] = d
+            found.append((np.full(n_links, k), every_link, p_link, p_obs, n))
         # narrow phase on the near pairs of every other obstacle
         near_pairs = np.nonzero((clearance < self._influence[:, None]) & self._narrow[:, None])
+        narrow: list[tuple[int, int, FloatArray, FloatArray, FloatArray]] = []
         for k, link in zip(*near_pairs, strict=True):
             result = self._pair(int(k), self.obstacles[k], starts[link], ends[link], float(r[link]))
             if result is None:
                 clearance[k, link] = np.inf
                 continue
             clearance[k, link] = result[0]
-            link_pts[k, link], obs_pts[k, link], normals[k, link] = result[1], result[2], result[3]
+            narrow.append((int(k), int(link), result[1], result[2], result[3]))
+        if narrow:
+            ks, links, p_link, p_obs, n = zip(*narrow, strict=True)
+            found.append((np.array(ks), np.array(links), np.array(p_link), np.array(p_obs),
+                          np.array(n)))
         near = clearance < self._influence[:, None]
-        return PairDistances(clearance, link_pts, obs_pts, normals, near)
+        index = np.full((n_obs, n_links), -1, dtype=np.int64)
+        if not found:
+            empty = np.zeros((0, 3))
+            return PairDistances(clearance, near, index, empty, empty, empty)
+        if len(found) == 1:
+            k, link, p_link, p_obs, n = found[0]
+        else:
+            k, link, p_link, p_obs, n = (np.concatenate(part) for part in zip(*found, strict=True))
+        index[k, link] = np.arange(k.shape[0])
+        return PairDistances(clearance, near, index, p_link, p_obs, n)
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:
@@ -659,5 +721,6 @@ class ObstacleState:
             z = np.zeros((n_obs, 3))
             return ObstacleState(np.full(n_obs, np.inf), np.full(n_obs, -1), z, z, z, pairs)
         clearance, link, link_point, obstacle_point, normal = critical_pairs(
-            pairs.clearance, pairs.link_points, pairs.obstacle_points, pairs.normals)
+            pairs.clearance, pairs.point_index, pairs.pair_link_points,
+            pairs.pair_obstacle_points, pairs.pair_normals)
         return ObstacleState(clearance, link, link_point, obstacle_point, normal, pairs)

@@ -97,7 +97,7 @@ class ReferenceDistances(DistanceEngine):
                     obs_pts[k, link] = low - h * n
                 normals[k, link] = n
         influence = np.array([o.influence_distance for o in self.obstacles])[:, None]
-        return PairDistances(clearance, link_pts, obs_pts, normals, clearance < influence)
+        return PairDistances.from_dense(clearance, link_pts, obs_pts, normals, clearance < influence)
 
 
 class ReferenceLevels(RecursiveSolver):

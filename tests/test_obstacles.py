@@ -364,8 +364,8 @@ def test_obstacle_state_picks_the_minimum_link() -> None:
     points = rng.normal(size=(n_obs, n_links, 3))
     obstacle_points = rng.normal(size=(n_obs, n_links, 3))
     normals = rng.normal(size=(n_obs, n_links, 3))
-    pairs = PairDistances(clearance, points, obstacle_points, normals,
-                          np.isfinite(clearance))
+    pairs = PairDistances.from_dense(clearance, points, obstacle_points, normals,
+                                     np.isfinite(clearance))
     state = ObstacleState.from_pairs(pairs)
     for k in (0, 1, 3):
         link = int(np.argmin(clearance[k]))
@@ -631,7 +631,7 @@ def test_critical_pairs_follow_argmin(seed: int) -> None:
     clearance[1] = np.inf
     clearance[2, 4] = np.nan
     points = [rng.normal(size=(7, 9, 3)) for _ in range(3)]
-    pairs = PairDistances(clearance, *points, clearance < 0.1)
+    pairs = PairDistances.from_dense(clearance, *points, clearance < 0.1)
     state = ObstacleState.from_pairs(pairs)
     link = np.argmin(clearance, axis=1)
     rows = np.arange(7)

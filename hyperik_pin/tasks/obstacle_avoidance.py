@@ -61,8 +61,8 @@ class ObstacleAvoidanceTask:
                     state.link_point[obs], state.normal[obs])
         pairs = state.pairs
         obs, link = np.nonzero(pairs.clearance < self.influence_distance[:, None])
-        return (obs, link, pairs.clearance[obs, link], pairs.link_points[obs, link],
-                pairs.normals[obs, link])
+        points, _, normals = pairs.points(obs, link)
+        return obs, link, pairs.clearance[obs, link], points, normals
 
     def reduced_jacobians(self, kin: Kinematics, links: np.ndarray, points: FloatArray,
                           normals: FloatArray) -> FloatArray:
