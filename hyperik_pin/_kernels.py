@@ -19,6 +19,18 @@ from numba import njit
 _EPS = 1e-12
 
 
+@njit(cache=True, inline="always")
+def _offset(cx: float, cy: float, cz: float, a: np.ndarray, v: np.ndarray, inv_vv: np.ndarray,
+            i: int) -> tuple[float, float, float]:
+    """Closest point of segment i to the centre c, minus c: a + t v - c, t clamped to [0, 1].
+    ``a`` and ``v`` are (3, L): one contiguous row per coordinate, which lets the loop over
+    the links vectorise."""
+    wx, wy, wz = cx - a[0, i], cy - a[1, i], cz - a[2, i]
+    t = (wx * v[0, i] + wy * v[1, i] + wz * v[2, i]) * inv_vv[i]
+    t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    return t * v[0, i] - wx, t * v[1, i] - wy, t * v[2, i] - wz
+
+
 @njit(cache=True)
 def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
                  starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
@@ -44,17 +56,21 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
         (m,), (m, 3), (m, 3), (m, 3).
     """
     n_s, n_l = centers.shape[0], starts.shape[0]
-    clear = np.empty((n_s, n_l))
-    offsets = np.empty((n_s, n_l, 3))
+    a = np.empty((3, n_l))
+    v = np.empty((3, n_l))
+    inv_vv = np.empty(n_l)
     for i in range(n_l):
-        vx, vy, vz = ends[i, 0] - starts[i, 0], ends[i, 1] - starts[i, 1], ends[i, 2] - starts[i, 2]
-        vv = max(vx * vx + vy * vy + vz * vz, _EPS)
-        for s in range(n_s):
-            wx, wy, wz = centers[s, 0] - starts[i, 0], centers[s, 1] - starts[i, 1], centers[s, 2] - starts[i, 2]
-            t = min(max((wx * vx + wy * vy + wz * vz) / vv, 0.0), 1.0)
-            ox, oy, oz = t * vx - wx, t * vy - wy, t * vz - wz  # closest point - centre
-            offsets[s, i, 0], offsets[s, i, 1], offsets[s, i, 2] = ox, oy, oz
-            clear[s, i] = math.sqrt(ox * ox + oy * oy + oz * oz) - radii[s] - link_radius[i]
+        for c in range(3):
+            a[c, i] = starts[i, c]
+            v[c, i] = ends[i, c] - starts[i, c]
+        inv_vv[i] = 1.0 / max(v[0, i] ** 2 + v[1, i] ** 2 + v[2, i] ** 2, _EPS)
+    clear = np.empty((n_s, n_l))
+    for s in range(n_s):
+        cx, cy, cz = centers[s, 0], centers[s, 1], centers[s, 2]
+        big_r = radii[s]
+        for i in range(n_l):
+            ox, oy, oz = _offset(cx, cy, cz, a, v, inv_vv, i)
+            clear[s, i] = math.sqrt(ox * ox + oy * oy + oz * oz) - big_r - link_radius[i]
     rows = np.empty(n_s * n_l, dtype=np.int64)
     links = np.empty(n_s * n_l, dtype=np.int64)
     normals = np.empty((n_s * n_l, 3))
@@ -72,7 +88,7 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             d = clear[s, i]
             if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
                 continue
-            ox, oy, oz = offsets[s, i, 0], offsets[s, i, 1], offsets[s, i, 2]
+            ox, oy, oz = _offset(centers[s, 0], centers[s, 1], centers[s, 2], a, v, inv_vv, i)
             norm = math.sqrt(ox * ox + oy * oy + oz * oz)
             if norm > 1e-12:
                 nx, ny, nz = ox / norm, oy / norm, oz / norm

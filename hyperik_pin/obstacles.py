@@ -391,6 +391,11 @@ class DistanceEngine:
         self._multi_zone_shells = [i for i, obs in enumerate(obstacles)
                                    if obs.is_attractive and len(obs.entrance_zones) > 1]
         self._narrow = ~shell & ~self._closed
+        self._any_narrow = bool(self._narrow.any())
+        self._any_excluded = bool(self.excluded.any())
+        # every obstacle round, in order: the sphere kernel's clearances are the whole table
+        self._all_round = (self._round.size > 0 and self._round.size == len(obstacles)
+                           and not self._multi_zone_shells)
         self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
         self._round_excluded = self.excluded[self._round]
         self._round_influence = self._influence[self._round]
@@ -606,14 +611,20 @@ class DistanceEngine:
         so the cost grows with the near pairs, not with all pairs.
         """
         n_obs, n_links = len(self.obstacles), starts.shape[0]
-        clearance = np.full((n_obs, n_links), np.inf)
         found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
+        if self._all_round:  # the kernel's array is the whole table
+            clearance = np.empty((0, 0))
+        else:
+            clearance = np.full((n_obs, n_links), np.inf)
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
             clear, s, link, n, p_link, p_obs = sphere_pairs(
                 self._round_centers, self._round_radii, r, starts, ends, self._round_excluded,
                 self._round_influence, self._round_closed)
-            clearance[self._round] = clear
+            if self._all_round:
+                clearance = clear
+            else:
+                clearance[self._round] = clear
             if s.size:
                 found.append((self._round[s], link, p_link, p_obs, n))
         if self._planes.size:
@@ -634,7 +645,8 @@ class DistanceEngine:
                               lower - np.minimum(lo0, lo1)[:, None] * n, n))
         for k in self._multi_zone_shells:  # rare: per-link reference path
             clearance[k] = -np.inf
-        clearance[self.excluded] = np.inf
+        if self._any_excluded:
+            clearance[self.excluded] = np.inf
         every_link = np.arange(n_links)
         for k in self._shells:
             d, p_link, p_obs, n = self._attractive_all(k, self.obstacles[k], starts, ends)
@@ -642,7 +654,8 @@ class DistanceEngine:
             clearance[k] = d
             found.append((np.full(n_links, k), every_link, p_link, p_obs, n))
         # narrow phase on the near pairs of every other obstacle
-        near_pairs = np.nonzero((clearance < self._influence[:, None]) & self._narrow[:, None])
+        near_pairs = (np.nonzero((clearance < self._influence[:, None]) & self._narrow[:, None])
+                      if self._any_narrow else ((), ()))
         narrow: list[tuple[int, int, FloatArray, FloatArray, FloatArray]] = []
         for k, link in zip(*near_pairs, strict=True):
             result = self._pair(int(k), self.obstacles[k], starts[link], ends[link], float(r[link]))
