@@ -13,7 +13,10 @@ obstacles) is timed the same way: ``set_target`` + ``solve_ik`` + ``integrate_in
 
 Each configuration runs ``--warmup`` ticks that are not timed, then ``--ticks`` timed
 ticks; the figures are the median and the 99th percentile of ``time.perf_counter`` around
-each tick [µs]. The ratio is ours / pink (medians). Progress goes to stderr.
+each tick [µs]. The ratio is ours / pink (medians). The configurations of one joint count,
+pink's included, run in turn in ``--rounds`` slices of their ticks, so that a slow spell of
+the shared host falls on all of them and the ratios (ours / pink, 100 obstacles / 20)
+compare like with like. Progress goes to stderr.
 
 Examples::
 
@@ -199,71 +202,105 @@ def summarize(samples: list[float], errors: list[float], clearances: list[float]
 
 
 # ------------------------------------------------------------------------ timing
-def time_ours(bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str, target: TargetFunction,
-              ticks: int, warmup: int, qp_backend: str | None = None) -> Timing:
-    """Median and p99 of ``Controller.step`` + ``Controller.integrate`` [µs].
+class Runner:
+    """One timed loop that can be run in slices: its state (q, tick count) carries over,
+    so slices of several runners interleave on one moving target each."""
 
-    Default controller settings (``dt`` = :data:`DT`), ``qp_backend`` overriding the default
-    backend of ``hqp`` when given.
-    """
-    settings = hk.ControllerSettings(dt=DT)
-    if qp_backend is not None:
-        settings = dataclasses.replace(settings, qp_backend=qp_backend)
-    controller = hk.Controller(bench.robot, obstacles, target, method, settings,
-                               PoseTask(position_axes=(0, 2), gain=10.0))
-    q = bench.q_nominal.copy()
-    controller.check_start(q)  # no penetration at the start
-    samples: list[float] = []
-    errors: list[float] = []
-    clearances: list[float] = []
-    gc.collect()
-    for k in range(warmup + ticks):
+    def __init__(self) -> None:
+        self.k = 0
+        self.samples: list[float] = []
+        self.errors: list[float] = []
+        self.clearances: list[float] = []
+
+    def tick(self) -> tuple[float, float, float]:
+        """One tick: (elapsed [s], tip error [m], smallest clearance [m])."""
+        raise NotImplementedError
+
+    def run(self, ticks: int, timed: bool = True) -> None:
+        gc.collect()
+        for _ in range(ticks):
+            elapsed, error, clearance = self.tick()
+            self.k += 1
+            if timed:
+                self.samples.append(elapsed)
+                self.errors.append(error)
+                self.clearances.append(clearance)
+
+    def timing(self) -> Timing:
+        return summarize(self.samples, self.errors, self.clearances)
+
+
+class OurRunner(Runner):
+    """``Controller.step`` + ``Controller.integrate`` with default settings (``dt`` =
+    :data:`DT`), ``qp_backend`` overriding the default backend of ``hqp`` when given."""
+
+    def __init__(self, bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str,
+                 target: TargetFunction, qp_backend: str | None = None) -> None:
+        super().__init__()
+        settings = hk.ControllerSettings(dt=DT)
+        if qp_backend is not None:
+            settings = dataclasses.replace(settings, qp_backend=qp_backend)
+        self.controller = hk.Controller(bench.robot, obstacles, target, method, settings,
+                                        PoseTask(position_axes=(0, 2), gain=10.0))
+        self.q = bench.q_nominal.copy()
+        self.controller.check_start(self.q)  # no penetration at the start
+
+    def tick(self) -> tuple[float, float, float]:
+        controller = self.controller
         begin = time.perf_counter()
-        qdot, report = controller.step(q, k * DT)
-        q = controller.integrate(q, qdot)
+        qdot, report = controller.step(self.q, self.k * DT)
+        self.q = controller.integrate(self.q, qdot)
         elapsed = time.perf_counter() - begin
-        if k >= warmup:
-            samples.append(elapsed)
-            errors.append(report.ee_error)
-            clearances.append(float(np.min(report.clearance, initial=math.inf)))
-    return summarize(samples, errors, clearances)
+        return elapsed, report.ee_error, float(np.min(report.clearance, initial=math.inf))
 
 
-def time_pink(bench: BenchRobot, target: TargetFunction, ticks: int, warmup: int, solver: str) -> Timing:
-    """Median and p99 of pink's ``set_target`` + ``solve_ik`` + ``integrate_inplace`` [µs].
+class PinkRunner(Runner):
+    """pink's ``set_target`` + ``solve_ik`` + ``integrate_inplace`` on the same URDF, loaded
+    by Pinocchio; joint 1's ±1e6 rad URDF limits go to pink as they are (pink's
+    ConfigurationLimit keeps the joint, with bounds it never reaches)."""
 
-    The same URDF, loaded by Pinocchio; joint 1's ±1e6 rad URDF limits go to pink as they
-    are (pink's ConfigurationLimit keeps the joint, with bounds it never reaches).
-    """
-    try:
-        import pink
-        import pinocchio as pin
-        from pink.tasks import FrameTask, PostureTask
-    except ImportError as error:
-        raise SystemExit(f"pink is not installed ({error}): pip install -e '.[bench]'") from error
-    model = pin.buildModelFromUrdf(str(bench.urdf))
-    configuration = pink.Configuration(model, model.createData(), bench.q_nominal.copy())
-    tip_task = FrameTask("tip", position_cost=1.0, orientation_cost=0.0)
-    posture_task = PostureTask(cost=1e-3)
-    posture_task.set_target(bench.q_nominal.copy())
-    tasks = [tip_task, posture_task]
-    goal = configuration.get_transform_frame_to_world("tip").copy()
-    samples: list[float] = []
-    errors: list[float] = []
-    gc.collect()
-    for k in range(warmup + ticks):
-        position, _ = target(k * DT)
-        tip_error = float(np.linalg.norm(configuration.get_transform_frame_to_world("tip").translation - position))
+    def __init__(self, bench: BenchRobot, target: TargetFunction, solver: str) -> None:
+        super().__init__()
+        try:
+            import pink
+            import pinocchio as pin
+            from pink.tasks import FrameTask, PostureTask
+        except ImportError as error:
+            raise SystemExit(f"pink is not installed ({error}): pip install -e '.[bench]'") from error
+        self.pink = pink
+        model = pin.buildModelFromUrdf(str(bench.urdf))
+        self.configuration = pink.Configuration(model, model.createData(), bench.q_nominal.copy())
+        self.tip_task = FrameTask("tip", position_cost=1.0, orientation_cost=0.0)
+        posture_task = PostureTask(cost=1e-3)
+        posture_task.set_target(bench.q_nominal.copy())
+        self.tasks = [self.tip_task, posture_task]
+        self.goal = self.configuration.get_transform_frame_to_world("tip").copy()
+        self.target = target
+        self.solver = solver
+
+    def tick(self) -> tuple[float, float, float]:
+        configuration = self.configuration
+        position, _ = self.target(self.k * DT)
+        tip_error = float(np.linalg.norm(configuration.get_transform_frame_to_world("tip").translation
+                                         - position))
         begin = time.perf_counter()
-        goal.translation = position
-        tip_task.set_target(goal)
-        velocity = pink.solve_ik(configuration, tasks, DT, solver=solver)
+        self.goal.translation = position
+        self.tip_task.set_target(self.goal)
+        velocity = self.pink.solve_ik(configuration, self.tasks, DT, solver=self.solver)
         configuration.integrate_inplace(velocity, DT)
         elapsed = time.perf_counter() - begin
-        if k >= warmup:
-            samples.append(elapsed)
-            errors.append(tip_error)
-    return summarize(samples, errors, [math.inf])
+        return elapsed, tip_error, math.inf
+
+
+def interleave(runners: Sequence[Runner], ticks: int, warmup: int, rounds: int) -> None:
+    """Warm every runner up, then run them in turn, ``rounds`` slices of ``ticks / rounds``
+    timed ticks each: a slow spell of the shared host lands on all of them, not on one."""
+    for runner in runners:
+        runner.run(warmup, timed=False)
+    for r in range(rounds):
+        share = ticks // rounds + (1 if r < ticks % rounds else 0)
+        for runner in runners:
+            runner.run(share)
 
 
 # ------------------------------------------------------------------------ output
@@ -326,6 +363,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--methods", nargs="+", default=["exact", "hqp"], choices=METHODS)
     parser.add_argument("--ticks", type=int, default=300, help="timed ticks per configuration (default 300)")
     parser.add_argument("--warmup", type=int, default=30, help="untimed ticks before them (default 30)")
+    parser.add_argument("--rounds", type=int, default=10,
+                        help="the configurations of one joint count (pink's included) run in turn, "
+                             "in this many slices of their ticks (default 10)")
     parser.add_argument("--pink-solver", default="daqp", choices=("daqp", "proxqp"))
     parser.add_argument("--qp-backend", help="backend of our hqp (default: ControllerSettings' default)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the obstacle placement")
@@ -334,8 +374,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--plot-obstacles", type=int, default=20,
                         help="obstacle count of our curves in the plot (default 20)")
     args = parser.parse_args(argv)
-    if args.ticks < 1 or args.warmup < 0:
-        parser.error("--ticks must be >= 1 and --warmup >= 0")
+    if args.ticks < 1 or args.warmup < 0 or not 1 <= args.rounds <= args.ticks:
+        parser.error("--ticks must be >= 1, --warmup >= 0 and 1 <= --rounds <= --ticks")
     if min(args.joints) < 2:
         parser.error("--joints: every snake needs at least 2 joints")
     if min(args.obstacles) < 1:
@@ -362,19 +402,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         kin = hk.Kinematics(bench.robot)
         kin.update(bench.q_nominal)
         target = circle_target(kin.tip_position.copy())
-        pink_timing = time_pink(bench, target, args.ticks, args.warmup, args.pink_solver)
-        progress(f"N={joints:3d} pink/{args.pink_solver}: median {pink_timing.median_us:.0f} µs, "
-                 f"p99 {pink_timing.p99_us:.0f} µs, tip error max {pink_timing.ee_error_max_m * 1e3:.2f} mm")
+        pink_runner = PinkRunner(bench, target, args.pink_solver)
+        ours: dict[tuple[int, str], OurRunner] = {}
         for count in args.obstacles:
             obstacles = scatter_obstacles(count, kin.segment_start, kin.segment_end,
                                           seed=args.seed + 1000 * joints + count)
             for method in args.methods:
-                ours = time_ours(bench, obstacles, method, target, args.ticks, args.warmup, args.qp_backend)
-                rows.append(Row(joints, count, method, ours.median_us, ours.p99_us, pink_timing.median_us,
-                                ours.median_us / pink_timing.median_us, pink_timing.p99_us))
-                progress(f"N={joints:3d} O={count:3d} {method}: median {ours.median_us:.0f} µs, "
-                         f"p99 {ours.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
-                         f"{ours.ee_error_max_m * 1e3:.2f} mm, clearance min {ours.clearance_min_m * 1e3:.1f} mm")
+                ours[count, method] = OurRunner(bench, obstacles, method, target, args.qp_backend)
+        interleave([pink_runner, *ours.values()], args.ticks, args.warmup, args.rounds)
+        pink_timing = pink_runner.timing()
+        progress(f"N={joints:3d} pink/{args.pink_solver}: median {pink_timing.median_us:.0f} µs, "
+                 f"p99 {pink_timing.p99_us:.0f} µs, tip error max {pink_timing.ee_error_max_m * 1e3:.2f} mm")
+        for (count, method), runner in ours.items():
+            timing = runner.timing()
+            rows.append(Row(joints, count, method, timing.median_us, timing.p99_us, pink_timing.median_us,
+                            timing.median_us / pink_timing.median_us, pink_timing.p99_us))
+            progress(f"N={joints:3d} O={count:3d} {method}: median {timing.median_us:.0f} µs, "
+                     f"p99 {timing.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
+                     f"{timing.ee_error_max_m * 1e3:.2f} mm, clearance min {timing.clearance_min_m * 1e3:.1f} mm")
     if args.json:
         print(json.dumps([asdict(r) for r in rows], indent=1))
     else:
