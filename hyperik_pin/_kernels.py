@@ -558,3 +558,26 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
         for i in range(in_off[k], in_off[k + 1]):
             n_active[k] += active[i]
     return qdot, ranks, smins, damps, passes, residual, target_norm, slack, n_active
+
+
+# ------------------------------------------------------------------ hierarchical QP
+@njit(cache=True)
+def complement_basis(row_basis: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (columns) of the orthogonal complement of the rows of
+    ``row_basis`` (r, n), shape (n, n - r): Householder reflections of ``row_basis.T``
+    accumulated explicitly (a complete QR)."""
+    r, n = row_basis.shape
+    q = np.eye(n)
+    v_all = row_basis.T.copy()  # (n, r)
+    for k in range(r):
+        v = v_all[k:, k].copy()
+        norm = math.sqrt(v @ v)
+        if norm == 0.0:
+            continue
+        v[0] += math.copysign(norm, v[0]) if v[0] != 0.0 else norm
+        beta = 2.0 / (v @ v)
+        block = np.ascontiguousarray(v_all[k:, k:])
+        v_all[k:, k:] = block - beta * np.outer(v, v @ block)
+        tail = np.ascontiguousarray(q[:, k:])
+        q[:, k:] = tail - beta * np.outer(tail @ v, v)
+    return np.ascontiguousarray(q[:, r:])

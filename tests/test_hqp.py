@@ -546,3 +546,21 @@ def test_registry_returns_hqp() -> None:
     assert isinstance(solver, HierarchicalQPSolver)
     assert solver.name == "hqp" == hqp_module.HierarchicalQPSolver.name
     assert solver.backend.name == "daqp"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_complement_basis_is_an_orthonormal_complement(seed: int) -> None:
+    """The compiled Householder complement of an orthonormal row basis: n - r orthonormal
+    columns, orthogonal to every row, so that [R; Z^T] is an orthogonal matrix."""
+    from hyperik_pin.solvers.hqp import _complement_basis
+
+    rng = np.random.default_rng(4000 + seed)
+    n = int(rng.integers(2, 60))
+    r = int(rng.integers(0, n + 1))
+    rows = np.linalg.qr(rng.normal(size=(n, n)))[0][:, :r].T  # (r, n), orthonormal
+    z = _complement_basis(rows)
+    assert z.shape == (n, n - r)
+    np.testing.assert_allclose(z.T @ z, np.eye(n - r), atol=1e-12)
+    np.testing.assert_allclose(rows @ z, np.zeros((r, n - r)), atol=1e-12)
+    full = np.vstack([rows, z.T])
+    np.testing.assert_allclose(full @ full.T, np.eye(n), atol=1e-12)

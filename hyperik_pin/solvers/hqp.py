@@ -93,6 +93,7 @@ from typing import Any
 
 import numpy as np
 
+from .._kernels import complement_basis
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -132,7 +133,6 @@ class _Carried:
     matrix: FloatArray  # (k, nz)
     low: FloatArray  # (k,)
     high: FloatArray  # (k,)
-    rows_q: FloatArray  # the same rows in joint space, (k, n)
     ids: IntArray  # (k,)
 
 
@@ -171,26 +171,10 @@ def _violation(values: FloatArray, lower: FloatArray, upper: FloatArray) -> Floa
 
 
 def _complement_basis(row_basis: FloatArray) -> FloatArray:
-    """Orthonormal basis (columns) of the orthogonal complement of ``row_basis``'s rows.
-
-    Householder reflections of ``row_basis.T`` accumulated explicitly (a complete QR),
-    written out because LAPACK's complete QR is several times slower on these thin
-    matrices when OpenBLAS runs threaded. Shape (n, n - r).
-    """
-    r, n = row_basis.shape
-    q = np.eye(n)
-    v_all = row_basis.T.copy()  # (n, r)
-    for k in range(r):
-        x = v_all[k:, k]
-        norm = float(np.linalg.norm(x))
-        if norm == 0.0:
-            continue
-        v = x.copy()
-        v[0] += math.copysign(norm, v[0]) if v[0] != 0.0 else norm
-        beta = 2.0 / float(v @ v)
-        v_all[k:, k:] -= beta * np.outer(v, v @ v_all[k:, k:])
-        q[:, k:] -= beta * np.outer(q[:, k:] @ v, v)
-    return q[:, r:]
+    """Orthonormal basis (columns) of the orthogonal complement of ``row_basis``'s rows,
+    shape (n, n - r): Householder reflections of ``row_basis.T`` accumulated explicitly (a
+    complete QR), compiled (:func:`hyperik_pin._kernels.complement_basis`)."""
+    return complement_basis(np.ascontiguousarray(row_basis, dtype=np.float64))
 
 
 class HierarchicalQPSolver(Solver):
@@ -434,24 +418,37 @@ class _Cascade:
         """Bounds and kept inequalities in ``z`` (``q = x + Z z``), relaxed to contain 0.
 
         Rows that vanish in ``z`` (a joint or row fixed by the eliminated equalities) hold
-        for every ``z`` and are left out.
+        for every ``z`` and are left out. A joint bound's row is a row of the identity, so
+        its row in ``z`` is a row of ``Z`` and its value a component of ``x``.
         """
         x = self.x
-        n = self.n
+        bounded = self.bounded
         kept = self.kept_matrix.shape[0]
-        rows_q = np.eye(n)[self.bounded]
+        matrix = z_basis[bounded]  # (k, nz)
+        values = x[bounded]
+        ids = bounded
+        scale: FloatArray | float = 1.0
         if kept:
-            rows_q = np.vstack((rows_q, self.kept_matrix))  # (k, n)
-        ids = np.concatenate((self.bounded, n + np.arange(kept)))
-        matrix = rows_q @ z_basis  # (k, nz)
-        values = rows_q @ x
+            km = self.kept_matrix
+            matrix = np.vstack((matrix, km @ z_basis))
+            values = np.concatenate((values, km @ x))
+            ids = np.concatenate((bounded, self.n + np.arange(kept)))
+            scale = np.concatenate((np.ones(bounded.shape[0]),
+                                    np.maximum(np.linalg.norm(km, axis=1), 1.0)))
         low = np.minimum(np.concatenate((self.lower_b, self.kept_lower)) - values, 0.0)
         high = np.maximum(np.concatenate((self.upper_b, self.kept_upper)) - values, 0.0)
-        scale = np.maximum(np.linalg.norm(rows_q, axis=1), 1.0)
         alive = np.linalg.norm(matrix, axis=1) > 1e-12 * scale
         if not alive.all():
-            return _Carried(matrix[alive], low[alive], high[alive], rows_q[alive], ids[alive])
-        return _Carried(matrix, low, high, rows_q, ids)
+            return _Carried(matrix[alive], low[alive], high[alive], ids[alive])
+        return _Carried(matrix, low, high, ids)
+
+    def rows_of(self, ids: IntArray) -> FloatArray:
+        """Joint-space rows (k, n) of carried rows named by ``ids`` (see :class:`_Carried`)."""
+        rows = np.zeros((ids.shape[0], self.n))
+        joint = ids < self.n
+        rows[np.flatnonzero(joint), ids[joint]] = 1.0
+        rows[~joint] = self.kept_matrix[ids[~joint] - self.n]
+        return rows
 
     def _remember(self, slot: int, q: FloatArray, slack: FloatArray,
                   outcome: _QPOutcome | None = None) -> None:
@@ -498,7 +495,10 @@ class _Cascade:
         if memory is not None:
             # Primal warm start only: the previous multipliers belong to rows that moved,
             # and a poor dual guess can stall ProxQP where zeros converge in a few steps.
-            working |= np.isin(carried.ids, memory.active_ids)
+            known = np.zeros(self.n + self.kept_matrix.shape[0], dtype=bool)
+            previous = memory.active_ids
+            known[previous[previous < known.shape[0]]] = True
+            working |= known[carried.ids]
             w_prev = memory.slack if memory.slack.shape[0] == p else np.zeros(p)
             guess = np.concatenate((z_basis.T @ (memory.q - self.x), w_prev))
         dual_by_row = np.zeros(k)
@@ -552,8 +552,8 @@ class _Cascade:
         high = np.concatenate((carried.high, own_high))
         binding = strong & (((duals > 0) & (values >= high - tol))
                             | ((duals < 0) & (values <= low + tol)))
-        k = carried.rows_q.shape[0]
-        return np.vstack((carried.rows_q[binding[:k]], own_rows[binding[k:]]))
+        k = carried.ids.shape[0]
+        return np.vstack((self.rows_of(carried.ids[binding[:k]]), own_rows[binding[k:]]))
 
     # ---------------------------------------------------------------- levels
 
