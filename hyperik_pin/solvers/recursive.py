@@ -121,8 +121,10 @@ class RecursiveSolver(Solver):
         eq_a = (np.concatenate([eq.matrix for eq in eqs]).reshape(-1, n) if eqs
                 else np.zeros((0, n))) * eq_w[:, None]
         eq_b = (np.concatenate([eq.target for eq in eqs]) if eqs else np.zeros(0)) * eq_w
-        eq_off = np.cumsum([0] + [eq.rows for eq in eqs])
-        in_off = np.cumsum([0] + [ineq.rows for ineq in ineqs])
+        eq_off, in_off = np.zeros(len(levels) + 1, dtype=np.int64), np.zeros(len(levels) + 1, dtype=np.int64)
+        for k, (eq, ineq) in enumerate(zip(eqs, ineqs, strict=True)):
+            eq_off[k + 1] = eq_off[k] + eq.matrix.shape[0]
+            in_off[k + 1] = in_off[k] + ineq.matrix.shape[0]
         if in_off[-1]:
             in_c = np.concatenate([ineq.matrix for ineq in ineqs]).reshape(-1, n)
             in_lo = np.concatenate([ineq.lower for ineq in ineqs])
