@@ -116,6 +116,52 @@ ABSOLUTE_RANK_TOLERANCE = 1e-10
 RANK_TOLERANCE = 1e-7
 
 
+# Matrix products below go through two numba signatures only, C-contiguous matrix @ matrix
+# and matrix @ vector; transposed products, outer products and dot products are written
+# as loops. Every distinct product signature costs numba seconds of compilation on first
+# use (np.outer alone about 6 s).
+@njit(cache=True)
+def _dot(x: np.ndarray, y: np.ndarray) -> float:
+    total = 0.0
+    for i in range(x.shape[0]):
+        total += x[i] * y[i]
+    return total
+
+
+@njit(cache=True)
+def _at_b(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a.T @ b`` for a (r, n), b (r, p): (n, p)."""
+    r, n = a.shape
+    out = np.zeros((n, b.shape[1]))
+    for k in range(r):
+        for i in range(n):
+            aki = a[k, i]
+            if aki != 0.0:
+                for j in range(b.shape[1]):
+                    out[i, j] += aki * b[k, j]
+    return out
+
+
+@njit(cache=True)
+def _a_bt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b.T`` for a (m, n), b (r, n): (m, r)."""
+    out = np.empty((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for k in range(b.shape[0]):
+            out[i, k] = _dot(a[i], b[k])
+    return out
+
+
+@njit(cache=True)
+def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.ndarray:
+    """``V diag(inv_s) U^T`` for u (m, k), vt (k, n): (n, m)."""
+    scaled = np.empty(vt.shape)
+    for k in range(vt.shape[0]):
+        for j in range(vt.shape[1]):
+            scaled[k, j] = vt[k, j] * inv_s[k]
+    return _at_b(scaled, np.ascontiguousarray(u.T))
+
+
 @njit(cache=True)
 def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
                    ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
@@ -133,7 +179,7 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     inv_s = np.zeros(s.shape[0])
     for i in range(rank):
         inv_s[i] = s[i] / (s[i] * s[i] + lam2)
-    matrix = (vt.T * inv_s) @ u.T
+    matrix = _inverse_from_svd(u, inv_s, vt)
     return matrix, rank, sigma_min, math.sqrt(lam2), np.ascontiguousarray(vt[:rank])
 
 
@@ -149,35 +195,62 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
     for i in range(s.shape[0]):
         if s[i] > tiny:
             inv_s[i] = 1.0 / s[i]
-    return (vt.T * inv_s) @ u.T
+    return _inverse_from_svd(u, inv_s, vt)
 
 
 @njit(cache=True)
 def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
                        proj: np.ndarray) -> np.ndarray:
     """``Σ w_i u_i u_iᵀ N`` over the rows of ``diag(h)⁻¹ a N`` made orthonormal in order of
-    decreasing share (Gram-Schmidt); see ``RecursiveSolver.solve``."""
+    decreasing share (Gram-Schmidt, ties in row order); see ``RecursiveSolver.solve``."""
     n = proj.shape[1]
     on = np.flatnonzero(weights > 0.0)
-    rows = np.empty((on.shape[0], a.shape[1]))
-    for j in range(on.shape[0]):
-        rows[j] = a[on[j]] / weights[on[j]]
+    k = on.shape[0]
+    rows = np.empty((k, a.shape[1]))
+    for j in range(k):
+        for c in range(a.shape[1]):
+            rows[j, c] = a[on[j], c] / weights[on[j]]
     rows = rows @ proj
+    order = np.arange(k)  # stable insertion sort by decreasing share
+    for j in range(1, k):
+        item = order[j]
+        i = j - 1
+        while i >= 0 and share[on[order[i]]] < share[on[item]]:
+            order[i + 1] = order[i]
+            i -= 1
+        order[i + 1] = item
     removed = np.zeros((n, n))
-    basis = np.empty((on.shape[0], n))
+    basis = np.empty((k, n))
+    u = np.empty(n)
     count = 0
-    for i in np.argsort(-share[on], kind="mergesort"):
-        u = rows[i].copy()
+    for i in order:
+        for c in range(n):
+            u[c] = rows[i, c]
         for e in range(count):
-            u -= (basis[e] @ u) * basis[e]
-        norm = math.sqrt(u @ u)
-        if norm <= max(1e-7 * math.sqrt(rows[i] @ rows[i]), ABSOLUTE_RANK_TOLERANCE):
+            d = _dot(basis[e], u)
+            for c in range(n):
+                u[c] -= d * basis[e, c]
+        norm = math.sqrt(_dot(u, u))
+        if norm <= max(1e-7 * math.sqrt(_dot(rows[i], rows[i])), ABSOLUTE_RANK_TOLERANCE):
             continue
-        u /= norm
-        basis[count] = u
+        for c in range(n):
+            basis[count, c] = u[c] / norm
+        w = share[on[i]]
+        for r in range(n):
+            for c in range(n):
+                removed[r, c] += w * basis[count, r] * basis[count, c]
         count += 1
-        removed += share[on[i]] * np.outer(u, u)
     return removed @ proj
+
+
+@njit(cache=True)
+def _minus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``x - y`` of two (n, n) matrices."""
+    out = np.empty(x.shape)
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            out[i, j] = x[i, j] - y[i, j]
+    return out
 
 
 @njit(cache=True)
@@ -186,23 +259,28 @@ def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weig
           ) -> tuple[np.ndarray, np.ndarray, int, float, float]:
     """One level's increment and the projector passed below (``RecursiveSolver.solve``)."""
     n = qdot.shape[0]
+    m = weights.shape[0]
     partial = False
-    share = np.ones(weights.shape[0])
+    share = np.ones(m)
     if weighted:
-        share = weights ** 2 / (weights ** 2 + epsilon ** 2)
-        for i in range(weights.shape[0]):
+        for i in range(m):
+            share[i] = weights[i] ** 2 / (weights[i] ** 2 + epsilon ** 2)
             if weights[i] > 0.0 and share[i] < 1.0 - 1e-3:
                 partial = True
     if exact:
         inv, rank, smin, damp, basis = damped_inverse(a @ proj, epsilon, max_damping)
         removed = (weighted_projector(a, weights, share, proj) if partial
-                   else basis.T @ (basis @ proj))
-        return inv @ (b - a @ qdot), proj - removed, rank, smin, damp
+                   else _at_b(basis, basis @ proj))
+        rate = a @ qdot
+        gap = np.empty(m)
+        for i in range(m):
+            gap[i] = b[i] - rate[i]
+        return inv @ gap, _minus(proj, removed), rank, smin, damp
     inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
     if partial:
-        new_proj = proj @ (np.eye(n) - weighted_projector(a, weights, share, np.eye(n)))
+        new_proj = proj @ _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n)))
     else:  # N (I - V_r V_r^T)
-        new_proj = proj - (proj @ basis.T) @ basis
+        new_proj = _minus(proj, _a_bt(proj, basis) @ basis)
     return proj @ (inv @ b), new_proj, rank, smin, damp
 
 
@@ -217,40 +295,54 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     sat_values = np.empty(n)
     n_sat = 0
     used = 0
+    candidate = np.empty(n)
+    saturated = np.zeros(n, dtype=np.bool_)
     while True:
         used += 1
         p = proj
         start = qdot
         if n_sat:
-            rows = sat_rows[:n_sat]
             sp = np.empty((n_sat, n))
+            gap = np.empty(n_sat)
             for j in range(n_sat):
-                sp[j] = p[rows[j]]
+                sp[j] = p[sat_rows[j]]
+                gap[j] = sat_values[j] - qdot[sat_rows[j]]
             sat_inv = truncated_inverse(sp)
-            start = qdot + sat_inv @ (sat_values[:n_sat] - qdot[rows])
-            p = p - sat_inv @ sp
+            move = sat_inv @ gap
+            start = np.empty(n)
+            for i in range(n):
+                start[i] = qdot[i] + move[i]
+            p = _minus(p, sat_inv @ sp)
         delta, new_proj, rank, smin, damp = _step(a, b, start, p, weights, exact, weighted,
                                                    epsilon, max_damping)
-        candidate = start + delta
-        over = np.maximum(candidate - upper, lower - candidate)
-        for j in range(n_sat):
-            over[sat_rows[j]] = -np.inf
-        worst = int(np.argmax(over))
-        if over[worst] <= 1e-12 or used > max_passes:
+        worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
+        for i in range(n):
+            candidate[i] = start[i] + delta[i]
+            over = -np.inf if saturated[i] else max(candidate[i] - upper[i], lower[i] - candidate[i])
+            if math.isnan(over) and not math.isnan(worst_over):
+                worst, worst_over = i, over
+            elif over > worst_over:
+                worst, worst_over = i, over
+        if worst_over <= 1e-12 or used > max_passes:
             break
         sat_rows[n_sat] = worst
         sat_values[n_sat] = upper[worst] if candidate[worst] > upper[worst] else lower[worst]
+        saturated[worst] = True
         n_sat += 1
-    # task scaling: the largest s in [0, 1] keeping qdot + s (candidate - qdot) in bounds
-    step = candidate - qdot
+    # task scaling: the largest s in [0, 1] keeping qdot + s (candidate - qdot) in bounds,
+    # counting only joints the candidate really pushes past a bound (not rounding)
     tol = 1e-9
     scale = 1.0
     for i in range(n):
-        if candidate[i] > upper[i] + tol and step[i] > tol:
-            scale = min(scale, max(upper[i] - qdot[i], 0.0) / step[i])
-        if candidate[i] < lower[i] - tol and step[i] < -tol:
-            scale = min(scale, min(lower[i] - qdot[i], 0.0) / step[i])
-    return qdot + scale * step, new_proj, rank, smin, damp, used
+        step = candidate[i] - qdot[i]
+        if candidate[i] > upper[i] + tol and step > tol:
+            scale = min(scale, max(upper[i] - qdot[i], 0.0) / step)
+        if candidate[i] < lower[i] - tol and step < -tol:
+            scale = min(scale, min(lower[i] - qdot[i], 0.0) / step)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = qdot[i] + scale * (candidate[i] - qdot[i])
+    return out, new_proj, rank, smin, damp, used
 
 
 @njit(cache=True)
@@ -271,9 +363,10 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
     """
     n = lower.shape[0]
     n_levels = offsets.shape[0] - 1
-    qdot = np.minimum(np.maximum(np.zeros(n), lower), upper)
+    qdot = np.empty(n)
     proj = np.zeros((n, n))
     for i in range(n):
+        qdot[i] = min(max(0.0, lower[i]), upper[i])
         if qdot[i] == 0.0:
             proj[i, i] = 1.0
     ranks = np.zeros(n_levels, dtype=np.int64)
@@ -462,11 +555,6 @@ def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndar
 
 
 @njit(cache=True)
-def _norm(v: np.ndarray) -> float:
-    return math.sqrt(v @ v) if v.shape[0] else 0.0
-
-
-@njit(cache=True)
 def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarray,
                     in_c: np.ndarray, in_lo: np.ndarray, in_hi: np.ndarray, in_off: np.ndarray,
                     lower: np.ndarray, upper: np.ndarray, exact: bool, weighted: bool,
@@ -500,7 +588,9 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
     smins = np.zeros(n_levels)
     damps = np.zeros(n_levels)
     for _ in range(max_inequality_passes):
-        rows = eq_a.shape[0] + int(np.count_nonzero(active))
+        rows = eq_a.shape[0]
+        for i in range(n_in):
+            rows += active[i]
         a = np.empty((rows, n))
         b = np.empty(rows)
         w = np.empty(rows)
@@ -525,10 +615,9 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
             lo, hi = in_off[k], in_off[k + 1]
             if hi == lo:
                 continue
-            rate = np.ascontiguousarray(in_c[lo:hi]) @ qdot
-            for j in range(hi - lo):
-                i = lo + j
-                below, above = in_lo[i] - rate[j], rate[j] - in_hi[i]
+            for i in range(lo, hi):
+                rate = _dot(in_c[i], qdot)
+                below, above = in_lo[i] - rate, rate - in_hi[i]
                 if not active[i] and max(below, above) > inequality_tolerance:
                     active[i] = True
                     values[i] = in_lo[i] if below > above else in_hi[i]
@@ -537,20 +626,23 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
                 break  # the highest violated level first, then solve again
         if not added:
             break
-    qdot = np.minimum(np.maximum(qdot, lower), upper)  # rounding only
+    for i in range(n):  # rounding only
+        qdot[i] = min(max(qdot[i], lower[i]), upper[i])
     residual = np.zeros(n_levels)
     target_norm = np.zeros(n_levels)
     slack = np.zeros(n_levels)
     for k in range(n_levels):
-        lo, hi = eq_off[k], eq_off[k + 1]
-        if hi > lo:
-            residual[k] = _norm(np.ascontiguousarray(eq_a[lo:hi]) @ qdot - eq_b[lo:hi])
-            target_norm[k] = _norm(eq_b[lo:hi])
-        lo, hi = in_off[k], in_off[k + 1]
-        if hi > lo:
-            rate = np.ascontiguousarray(in_c[lo:hi]) @ qdot
-            excess = np.maximum(0.0, np.maximum(in_lo[lo:hi] - rate, rate - in_hi[lo:hi]))
-            slack[k] = _norm(excess)
+        for i in range(eq_off[k], eq_off[k + 1]):
+            gap = _dot(eq_a[i], qdot) - eq_b[i]
+            residual[k] += gap * gap
+            target_norm[k] += eq_b[i] * eq_b[i]
+        for i in range(in_off[k], in_off[k + 1]):
+            rate = _dot(in_c[i], qdot)
+            excess = max(0.0, max(in_lo[i] - rate, rate - in_hi[i]))
+            slack[k] += excess * excess
+        residual[k] = math.sqrt(residual[k])
+        target_norm[k] = math.sqrt(target_norm[k])
+        slack[k] = math.sqrt(slack[k])
     n_active = np.zeros(n_levels, dtype=np.int64)  # rows that acted: activated or held
     for k in range(n_levels):
         for i in range(eq_off[k], eq_off[k + 1]):
@@ -568,16 +660,29 @@ def complement_basis(row_basis: np.ndarray) -> np.ndarray:
     accumulated explicitly (a complete QR)."""
     r, n = row_basis.shape
     q = np.eye(n)
-    v_all = row_basis.T.copy()  # (n, r)
+    v_all = np.ascontiguousarray(row_basis.T)  # (n, r)
     for k in range(r):
-        v = v_all[k:, k].copy()
-        norm = math.sqrt(v @ v)
+        m = n - k
+        v = np.empty(m)
+        for i in range(m):
+            v[i] = v_all[k + i, k]
+        norm = math.sqrt(_dot(v, v))
         if norm == 0.0:
             continue
         v[0] += math.copysign(norm, v[0]) if v[0] != 0.0 else norm
-        beta = 2.0 / (v @ v)
-        block = np.ascontiguousarray(v_all[k:, k:])
-        v_all[k:, k:] = block - beta * np.outer(v, v @ block)
-        tail = np.ascontiguousarray(q[:, k:])
-        q[:, k:] = tail - beta * np.outer(tail @ v, v)
+        beta = 2.0 / _dot(v, v)
+        for j in range(k, r):  # v_all[k:, k:] -= beta v (v^T v_all[k:, k:])
+            coeff = 0.0
+            for i in range(m):
+                coeff += v[i] * v_all[k + i, j]
+            coeff *= beta
+            for i in range(m):
+                v_all[k + i, j] -= coeff * v[i]
+        for i in range(n):  # q[:, k:] -= beta (q[:, k:] v) v^T
+            coeff = 0.0
+            for j in range(m):
+                coeff += q[i, k + j] * v[j]
+            coeff *= beta
+            for j in range(m):
+                q[i, k + j] -= coeff * v[j]
     return np.ascontiguousarray(q[:, r:])
