@@ -198,8 +198,11 @@ class Kinematics:
     def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Link segments (starts, ends), shapes (L, 3), at ``q``, without changing this
         object's state and without Jacobians (forward kinematics only)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.robot.nv,):
+            raise ValueError(f"q must have shape ({self.robot.nv},), got {q.shape}")
         if self._planar is not None:
-            return self._planar(np.asarray(q, dtype=float))
+            return self._planar(q)
         if self._chain is not None:
             placements = self._chain.update(np.asarray(q, dtype=float))[self._seg_index]
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]
@@ -224,9 +227,16 @@ class Kinematics:
         With :math:`v_p = v_j + \omega_j \times p`:
         :math:`d^T v_p = d^T v_j + \omega_j^T (p \times d)`, one compiled loop.
         """
-        return _reduced_jacobians(np.ascontiguousarray(points), np.ascontiguousarray(links),
-                                  np.ascontiguousarray(directions), self.joint_jacobian,
-                                  self.robot.segments.support)
+        m = links.shape[0]
+        if points.shape != (m, 3) or directions.shape != (m, 3) or (
+                m and not 0 <= int(links.min()) <= int(links.max()) < self.robot.segments.count):
+            raise ValueError(f"reduced_jacobians: points {points.shape} and directions "
+                             f"{directions.shape} must be ({m}, 3) for {m} links in "
+                             f"0..{self.robot.segments.count - 1}")
+        return _reduced_jacobians(np.ascontiguousarray(points, dtype=float),
+                                  np.ascontiguousarray(links, dtype=np.int64),
+                                  np.ascontiguousarray(directions, dtype=float),
+                                  self.joint_jacobian, self.robot.segments.support)
 
     def point_jacobians(self, points: FloatArray, links: np.ndarray) -> FloatArray:
         r"""Linear Jacobians of points fixed to links, thesis (3.7).

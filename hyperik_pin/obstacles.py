@@ -610,7 +610,10 @@ class DistanceEngine:
         (coal) only for the pairs that the broad phase puts within the influence distance,
         so the cost grows with the near pairs, not with all pairs.
         """
-        n_obs, n_links = len(self.obstacles), starts.shape[0]
+        n_obs, n_links = len(self.obstacles), self.link_radius.shape[0]
+        if starts.shape != (n_links, 3) or ends.shape != (n_links, 3):
+            raise ObstacleError(f"link segments must have shape ({n_links}, 3) (one per link), "
+                                f"got starts {starts.shape}, ends {ends.shape}")
         found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
         if self._all_round:  # the kernel's array is the whole table

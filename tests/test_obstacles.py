@@ -642,3 +642,23 @@ def test_critical_pairs_follow_argmin(seed: int) -> None:
     for got, want in zip((state.link_point, state.obstacle_point, state.normal), points,
                          strict=True):
         np.testing.assert_array_equal(got, want[rows, link])
+
+
+def test_compiled_paths_reject_mis_shaped_input(make_random_snake) -> None:
+    """The compiled loops do not check indices, so their callers check shapes: wrong
+    segment, q or pair arrays are a clear error, never a read past an array."""
+    rng = np.random.default_rng(7)
+    robot = make_random_snake(rng, "xz")
+    links = robot.segments.count
+    engine = DistanceEngine((Obstacle("s", "repulsive_sphere", np.ones(3), 0.02, 0.1, radius=0.1),),
+                            robot.segments.radius)
+    with pytest.raises(ObstacleError, match=rf"shape \({links}, 3\)"):
+        engine.compute(np.zeros((links + 1, 3)), np.zeros((links + 1, 3)))
+    kin = Kinematics(robot)
+    kin.update(np.zeros(robot.nv))
+    with pytest.raises(ValueError, match="shape"):
+        kin.segments_at(np.zeros(robot.nv + 1))
+    with pytest.raises(ValueError, match="links in"):
+        kin.reduced_jacobians(np.zeros((1, 3)), np.array([links]), np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        hk.tasks.JointLimitTask(robot.lower, robot.upper).bounds(np.zeros(robot.nv + 2), 0.01)

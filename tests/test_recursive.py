@@ -527,3 +527,23 @@ def test_weighted_keeps_a_fully_active_top_level(method: str, seed: int) -> None
 def test_unknown_activation_projector_is_refused() -> None:
     with pytest.raises(hk.SolverError, match="activation_projector must be 'full' or 'weighted'"):
         get_solver("exact", activation_projector="half")
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_mis_shaped_problem_is_a_clear_error(method: str) -> None:
+    """The compiled solve does not check indices: shapes are checked before it, and the
+    error names the level and the expected shapes."""
+    from hyperik_pin import SolverError
+
+    n = 4
+    good = Level.from_equalities("pose", np.ones((2, n)), np.zeros(2))
+    bad_eq = Level.from_equalities("pose", np.ones((2, n + 1)), np.zeros(2))
+    bad_target = Level.from_equalities("pose", np.ones((2, n)), np.zeros(3))
+    bad_ineq = Level.from_inequalities("obstacles", np.ones((1, n)), np.zeros(2), np.ones(1))
+    bounds = (-np.ones(n), np.ones(n))
+    for levels, bound in (((bad_eq,), bounds), ((bad_target,), bounds), ((good, bad_ineq), bounds),
+                          ((good,), (-np.ones(n), np.ones(n + 1)))):
+        problem = StackProblem(bound[0], bound[1], levels)
+        with pytest.raises(SolverError, match=r"shapes .* do not match|expected \(4,\)"):
+            get_solver(method).solve(problem)
+    assert get_solver(method).solve(StackProblem(*bounds, (good,))).qdot.shape == (n,)

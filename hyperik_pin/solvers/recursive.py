@@ -46,6 +46,28 @@ from .base import LevelReport, LevelStatus, Solution, Solver
 from .registry import register_solver
 
 
+def _check_shapes(problem: StackProblem, solver: str) -> None:
+    """Every array of the problem has the shape the compiled solve reads (it does not check
+    indices): a clear error instead of reading past an array."""
+    n = problem.nv
+    if np.shape(problem.lower) != (n,) or np.shape(problem.upper) != (n,):
+        raise SolverError(f"{solver}: bounds of shapes {np.shape(problem.lower)}, "
+                          f"{np.shape(problem.upper)}; expected ({n},)")
+    for k, level in enumerate(problem.levels):
+        eq, ineq = level.equalities, level.inequalities
+        m, p = np.shape(eq.matrix)[0], np.shape(ineq.matrix)[0]
+        if (np.shape(eq.matrix) != (m, n) or np.shape(eq.target) != (m,)
+                or np.shape(eq.activation) != (m,)):
+            raise SolverError(f"{solver}: level {k} ({level.name!r}): equality shapes "
+                              f"{np.shape(eq.matrix)}, {np.shape(eq.target)}, "
+                              f"{np.shape(eq.activation)} do not match (m, {n}), (m,), (m,)")
+        if (np.shape(ineq.matrix) != (p, n) or np.shape(ineq.lower) != (p,)
+                or np.shape(ineq.upper) != (p,)):
+            raise SolverError(f"{solver}: level {k} ({level.name!r}): inequality shapes "
+                              f"{np.shape(ineq.matrix)}, {np.shape(ineq.lower)}, "
+                              f"{np.shape(ineq.upper)} do not match (p, {n}), (p,), (p,)")
+
+
 def level_status(residual: float, target_norm: float, rows: int,
                  tolerance: float = 1e-6) -> LevelStatus:
     if rows == 0:
@@ -115,6 +137,7 @@ class RecursiveSolver(Solver):
         start = time.perf_counter()
         levels = problem.levels
         n = problem.nv
+        _check_shapes(problem, self.name)
         eqs = [lv.equalities for lv in levels]
         ineqs = [lv.inequalities for lv in levels]
         eq_w = np.concatenate([eq.activation for eq in eqs]) if eqs else np.zeros(0)
@@ -131,13 +154,17 @@ class RecursiveSolver(Solver):
             in_hi = np.concatenate([ineq.upper for ineq in ineqs])
         else:
             in_c, in_lo, in_hi = np.zeros((0, n)), np.zeros(0), np.zeros(0)
+        lower = np.asarray(problem.lower, dtype=np.float64)
+        upper = np.asarray(problem.upper, dtype=np.float64)
         (qdot, ranks, smins, damps, passes, residual, target_norm, slack,
          acted) = solve_recursive(
-            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, problem.lower, problem.upper,
+            eq_a.astype(np.float64, copy=False), eq_b.astype(np.float64, copy=False),
+            eq_w.astype(np.float64, copy=False), eq_off, in_c.astype(np.float64, copy=False),
+            in_lo.astype(np.float64, copy=False), in_hi.astype(np.float64, copy=False), in_off,
+            lower, upper,
             self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
             self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance)
         elapsed = time.perf_counter() - start
-        lower, upper = problem.lower, problem.upper
         saturated = (qdot >= upper - 1e-9) | (qdot <= lower + 1e-9)
         n_sat = int(np.count_nonzero(saturated))
         finite = int(np.count_nonzero(np.isfinite(lower)) + np.count_nonzero(np.isfinite(upper)))

@@ -93,8 +93,11 @@ class JointLimitTask:
         (:func:`hyperik_pin._kernels.joint_bounds`).
         """
         limited, lo_pos, hi_pos, mid, band_safe, locked = self._fixed
+        q = np.ascontiguousarray(q, dtype=float)
+        if q.shape != limited.shape:
+            raise ValueError(f"q must have shape {limited.shape} (one angle per joint), got {q.shape}")
         lower, upper, activation = joint_bounds(
-            np.ascontiguousarray(q, dtype=float), lo_pos, hi_pos, mid, band_safe, limited,
+            q, lo_pos, hi_pos, mid, band_safe, limited,
             locked, float(self.max_velocity), float(dt), float(self.gain),
             self.activation == "smooth")
         return JointVelocityBounds(lower, upper, activation)
