@@ -223,19 +223,19 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
     basis = np.empty((k, n))
     u = np.empty(n)
     count = 0
-    for i in order:
+    for row in order:
         for c in range(n):
-            u[c] = rows[i, c]
+            u[c] = rows[row, c]
         for e in range(count):
             d = _dot(basis[e], u)
             for c in range(n):
                 u[c] -= d * basis[e, c]
         norm = math.sqrt(_dot(u, u))
-        if norm <= max(1e-7 * math.sqrt(_dot(rows[i], rows[i])), ABSOLUTE_RANK_TOLERANCE):
+        if norm <= max(1e-7 * math.sqrt(_dot(rows[row], rows[row])), ABSOLUTE_RANK_TOLERANCE):
             continue
         for c in range(n):
             basis[count, c] = u[c] / norm
-        w = share[on[i]]
+        w = share[on[row]]
         for r in range(n):
             for c in range(n):
                 removed[r, c] += w * basis[count, r] * basis[count, c]

@@ -668,9 +668,8 @@ class DistanceEngine:
             clearance[k, link] = result[0]
             narrow.append((int(k), int(link), result[1], result[2], result[3]))
         if narrow:
-            ks, links, p_link, p_obs, n = zip(*narrow, strict=True)
-            found.append((np.array(ks), np.array(links), np.array(p_link), np.array(p_obs),
-                          np.array(n)))
+            ks, ls, lps, ops, ns = zip(*narrow, strict=True)
+            found.append((np.array(ks), np.array(ls), np.array(lps), np.array(ops), np.array(ns)))
         near = clearance < self._influence[:, None]
         index = np.full((n_obs, n_links), -1, dtype=np.int64)
         if not found:
