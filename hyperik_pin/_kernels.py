@@ -656,12 +656,12 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
 @njit(cache=True)
 def complement_basis(row_basis: np.ndarray) -> np.ndarray:
     """Orthonormal basis (columns) of the orthogonal complement of the rows of
-    ``row_basis`` (r, n), shape (n, n - r): Householder reflections of ``row_basis.T``
-    accumulated explicitly (a complete QR)."""
+    ``row_basis`` (r, n), shape (n, max(n - r, 0)): Householder reflections of
+    ``row_basis.T`` accumulated explicitly (a complete QR)."""
     r, n = row_basis.shape
     q = np.eye(n)
     v_all = np.ascontiguousarray(row_basis.T)  # (n, r)
-    for k in range(r):
+    for k in range(min(r, n)):  # more rows than n (rounding) leave no complement
         m = n - k
         v = np.empty(m)
         for i in range(m):

@@ -564,3 +564,5 @@ def test_complement_basis_is_an_orthonormal_complement(seed: int) -> None:
     np.testing.assert_allclose(rows @ z, np.zeros((r, n - r)), atol=1e-12)
     full = np.vstack([rows, z.T])
     np.testing.assert_allclose(full @ full.T, np.eye(n), atol=1e-12)
+    # more rows than n (the cascade's rank tests can leave one more, by rounding): none left
+    assert _complement_basis(np.vstack([np.eye(n), rows[:1] if r else np.eye(n)[:1]])).shape == (n, 0)
