@@ -662,3 +662,21 @@ def test_compiled_paths_reject_mis_shaped_input(make_random_snake) -> None:
         kin.reduced_jacobians(np.zeros((1, 3)), np.array([links]), np.zeros((1, 3)))
     with pytest.raises(ValueError, match="shape"):
         hk.tasks.JointLimitTask(robot.lower, robot.upper).bounds(np.zeros(robot.nv + 2), 0.01)
+
+
+def test_pair_points_are_kept_for_near_and_critical_pairs_only() -> None:
+    """PairDistances.points gives the stored points of near and critical pairs (the same as
+    the dense views), and refuses a far pair, whose points were never computed."""
+    starts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    ends = starts + np.array([1.0, 0.0, 0.0])
+    near = Obstacle("near", "repulsive_sphere", np.array([0.5, 0.0, 0.2]), 0.02, 0.2, radius=0.1)
+    far = Obstacle("far", "repulsive_sphere", np.array([2.5, 0.0, 3.0]), 0.02, 0.2, radius=0.1)
+    pairs = DistanceEngine((near, far), np.full(3, 0.01)).compute(starts, ends)
+    np.testing.assert_array_equal(pairs.near, [[True, False, False], [False, False, False]])
+    obs, links = np.array([0, 1]), np.array([0, 2])  # a near pair, the far sphere's nearest
+    p_link, p_obs, normal = pairs.points(obs, links)
+    np.testing.assert_allclose(p_link[0], [0.5, 0.0, 0.01])
+    np.testing.assert_allclose(normal[1], [0.0, 0.0, -1.0])
+    np.testing.assert_array_equal(p_obs, pairs.obstacle_points[obs, links])
+    with pytest.raises(ValueError, match="no critical points"):
+        pairs.points(np.array([1]), np.array([0]))  # far and not the nearest
