@@ -204,12 +204,12 @@ class Kinematics:
         if self._planar is not None:
             return self._planar(q)
         if self._chain is not None:
-            placements = self._chain.update(np.asarray(q, dtype=float))[self._seg_index]
+            placements = self._chain.update(q)[self._seg_index]
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]
         else:
             pin = self._pin
             data = self._probe_data  # a second Data: this object's state stays at self.q
-            pin.forwardKinematics(self.robot.model, data, np.asarray(q, dtype=float))
+            pin.forwardKinematics(self.robot.model, data, q)
             rotations = np.array([data.oMi[j].rotation for j in self._seg_joints])
             translations = np.array([data.oMi[j].translation for j in self._seg_joints])
         segs = self.robot.segments

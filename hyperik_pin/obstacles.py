@@ -318,16 +318,17 @@ def _unit_rows(v: FloatArray) -> FloatArray:
     return out
 
 
-def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray,
-            margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray
+            ) -> tuple[np.ndarray, np.ndarray]:
     """(row, link) of the pairs whose critical points are wanted, for clearances (K, L)
     of K obstacles: those within the influence distance and each obstacle's nearest
-    links (ties included), excluded pairs not counted, both widened by ``margin`` [m].
-    Far pairs keep zero points: their cost grows with the near pairs, not all pairs."""
+    links (ties included), excluded pairs not counted (the rule of the sphere kernel,
+    ``_kernels._wanted``). Far pairs get no points: their cost grows with the near
+    pairs, not all pairs."""
     clear = np.where(excluded, np.inf, clearance)
-    need = clear < influence[:, None] + margin
+    need = clear < influence[:, None]
     if clear.shape[1]:
-        need |= (clear <= clear.min(axis=1, keepdims=True) + margin) & np.isfinite(clear)
+        need |= (clear <= clear.min(axis=1, keepdims=True)) & np.isfinite(clear)
     rows, links = np.nonzero(need)
     return rows, links
 
@@ -393,9 +394,8 @@ class DistanceEngine:
         self._narrow = ~shell & ~self._closed
         self._any_narrow = bool(self._narrow.any())
         self._any_excluded = bool(self.excluded.any())
-        # every obstacle round, in order: the sphere kernel's clearances are the whole table
-        self._all_round = (self._round.size > 0 and self._round.size == len(obstacles)
-                           and not self._multi_zone_shells)
+        # every obstacle round (so in order): the sphere kernel's clearances are the table
+        self._all_round = 0 < self._round.size == len(obstacles)
         self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
         self._round_excluded = self.excluded[self._round]
         self._round_influence = self._influence[self._round]
@@ -616,20 +616,18 @@ class DistanceEngine:
                                 f"got starts {starts.shape}, ends {ends.shape}")
         found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
-        if self._all_round:  # the kernel's array is the whole table
-            clearance = np.empty((0, 0))
-        else:
-            clearance = np.full((n_obs, n_links), np.inf)
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
             clear, s, link, n, p_link, p_obs = sphere_pairs(
                 self._round_centers, self._round_radii, r, starts, ends, self._round_excluded,
                 self._round_influence, self._round_closed)
-            if self._all_round:
-                clearance = clear
-            else:
-                clearance[self._round] = clear
             if s.size:
                 found.append((self._round[s], link, p_link, p_obs, n))
+        if self._all_round:  # every obstacle round, in order: the kernel's is the table
+            clearance = clear
+        else:
+            clearance = np.full((n_obs, n_links), np.inf)
+            if self._round.size:
+                clearance[self._round] = clear
         if self._planes.size:
             rel0 = starts[None] - self._plane_points[:, None, :]  # (P, L, 3)
             rel1 = ends[None] - self._plane_points[:, None, :]
