@@ -19,6 +19,7 @@ from .obstacles import DistanceEngine, Obstacle, ObstacleState
 from .solvers import Solution, get_solver
 from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
 from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
+from .tasks.obstacle_avoidance import NearPairs
 
 logger = logging.getLogger(__name__)
 
@@ -214,7 +215,7 @@ class Controller:
                                               or method in INEQUALITY_METHODS)
         self._guard_floor = 0.5 * dm[:, None]
         self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
-        self._near: tuple[np.ndarray, FloatArray, FloatArray] | None = None
+        self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
         self._landed: tuple[FloatArray, ObstacleState] | None = None
 
@@ -279,13 +280,12 @@ class Controller:
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         # J_d of every near pair: the first-order clearance check after the solve, and the
         # per-link inequality rows (the same pairs in the same order)
-        self._near = self._clearance_rates(state)
-        near_jd = None if self._near is None else self._near[2]
+        self._near = self._near_pairs(state)
         if self.uses_inequalities:
             obstacle_level = Level("obstacles", EqualityRows.empty(self.robot.nv),
-                                   self.obstacle_task.inequality_rows(kin, state, near_jd))
+                                   self.obstacle_task.inequality_rows(kin, state, self._near))
         else:
-            guard = (self.obstacle_guard_task.inequality_rows(kin, state, near_jd)
+            guard = (self.obstacle_guard_task.inequality_rows(kin, state, self._near)
                      if self.settings.obstacle_guard and self.method in GUARDED_METHODS
                      else InequalityRows.empty(self.robot.nv))
             obstacle_level = Level("obstacles", self.obstacle_task.equality_rows(kin, state),
@@ -402,19 +402,17 @@ class Controller:
         self._landed = landing
         return rest, 0.0, not bool(np.any(landing[1].pairs.clearance < floor))
 
-    def _clearance_rates(self, state: ObstacleState) -> tuple[np.ndarray, FloatArray,
-                                                              FloatArray] | None:
-        """(obstacle index, clearance, J_d) of every near pair, for the first-order check."""
+    def _near_pairs(self, state: ObstacleState) -> NearPairs | None:
+        """Every near pair with its J_d, for the first-order check (and the guard rows)."""
         pairs = state.pairs
         obs, links = np.nonzero(pairs.near)
         if obs.size == 0:
             return None
         points, _, normals = pairs.points(obs, links)
-        jd = self.kinematics.reduced_jacobians(points, links, normals)
-        return obs, pairs.clearance[obs, links], jd
+        return NearPairs(obs, links, pairs.clearance[obs, links],
+                         self.kinematics.reduced_jacobians(points, links, normals))
 
-    def _clearance_infeasible(self, predicted: tuple[np.ndarray, FloatArray, FloatArray] | None,
-                              qdot: FloatArray) -> bool:
+    def _clearance_infeasible(self, predicted: NearPairs | None, qdot: FloatArray) -> bool:
         """True when the obstacle level is not being kept after the solve.
 
         That is, for a link within d_i of an obstacle: it is below d_m and still closing
@@ -424,9 +422,10 @@ class Controller:
         """
         if predicted is None:
             return False
-        obs, clearance, jd = predicted
-        rate = jd @ qdot
-        closing_below = (clearance < self.obstacle_task.critical_distance[obs]) & (rate < -1e-9)
+        rate = predicted.jacobians @ qdot
+        clearance = predicted.clearance
+        closing_below = ((clearance < self.obstacle_task.critical_distance[predicted.obstacles])
+                         & (rate < -1e-9))
         through = clearance + rate * self.settings.dt < 0.0
         return bool(np.any(closing_below | through))
 

@@ -421,3 +421,33 @@ def test_compiled_joint_bounds_equal_the_numpy_bounds(activation: str, seed: int
     limited = np.isfinite(lower) & ~locked  # and no step passes a limit (unless locked there)
     assert np.all(q[limited] + got.upper[limited] * dt <= upper[limited] + 1e-12)
     assert np.all(q[limited] + got.lower[limited] * dt >= lower[limited] - 1e-12)
+
+
+def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, random_q) -> None:
+    """The controller hands its near pairs' J_d to the guard rows: they are reused when the
+    pairs are the guard's own, and recomputed (not misassigned) when they are not."""
+    from hyperik_pin.obstacles import ObstacleState
+    from hyperik_pin.tasks.obstacle_avoidance import NearPairs
+
+    rng = np.random.default_rng(91_000)
+    robot = make_random_snake(rng, "xz", joints=8)
+    q = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q, 6, True)
+    controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), "exact")
+    kin = controller.kinematics
+    kin.update(q)
+    state = ObstacleState.from_pairs(controller.distances.compute(kin.segment_start,
+                                                                  kin.segment_end))
+    task = controller.obstacle_guard_task
+    plain = task.inequality_rows(kin, state)
+    assert plain.rows >= 2
+    near = controller._near_pairs(state)
+    assert near is not None
+    reused = task.inequality_rows(kin, state, near)
+    assert reused.matrix is near.jacobians
+    marked = NearPairs(near.obstacles, near.links[::-1].copy(), near.clearance,
+                       np.full_like(near.jacobians, np.nan))  # same size, other pairs
+    assert not np.array_equal(marked.links, near.links)
+    for rows in (reused, task.inequality_rows(kin, state, marked)):
+        np.testing.assert_allclose(rows.matrix, plain.matrix, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(rows.lower, plain.lower)

@@ -29,6 +29,18 @@ from .activation import binary_activation, cosine_activation
 
 
 @dataclass(frozen=True)
+class NearPairs:
+    """(obstacle, link) pairs with their clearances [m] and reduced Jacobians (3.8),
+    shapes (m,), (m,), (m,), (m, n): computed once per tick, read by the first-order
+    clearance check and by the inequality rows of the same pairs."""
+
+    obstacles: np.ndarray
+    links: np.ndarray
+    clearance: FloatArray
+    jacobians: FloatArray
+
+
+@dataclass(frozen=True)
 class ObstacleAvoidanceTask:
     """Obstacle-avoidance task.
 
@@ -94,21 +106,20 @@ class ObstacleAvoidanceTask:
         return EqualityRows(jd, escape, alpha)
 
     def inequality_rows(self, kin: Kinematics, state: ObstacleState,
-                        near_jacobians: FloatArray | None = None) -> InequalityRows:
+                        known: NearPairs | None = None) -> InequalityRows:
         """Velocity-damper rows :math:`\\dot d \\ge -\\xi (d - d_s)/(d_i - d_s)`.
 
-        ``near_jacobians``: the reduced Jacobians of the near pairs (``state.pairs.near``
-        in ``np.nonzero`` order) when the caller has them; used for ``per_link`` rows,
-        which are exactly those pairs.
+        ``known``: pairs whose reduced Jacobians the caller already has; reused when they
+        are exactly this task's pairs (``per_link`` rows of the near pairs, usually).
         """
         n = kin.robot.nv
         obs, links, dist, points, normals = self._active_pairs(state)
         if obs.size == 0:
             return InequalityRows.empty(n)
         ds, di = self.safety_distance[obs], self.influence_distance[obs]
-        if (near_jacobians is not None and self.rows == "per_link"
-                and near_jacobians.shape[0] == obs.size):
-            jd = near_jacobians
+        if (known is not None and np.array_equal(known.obstacles, obs)
+                and np.array_equal(known.links, links)):
+            jd = known.jacobians
         else:
             jd = self.reduced_jacobians(kin, links, points, normals)
         lower = -self.damper_gain * (dist - ds) / (di - ds)
