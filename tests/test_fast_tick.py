@@ -20,7 +20,7 @@ import hyperik_pin as hk
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
 from hyperik_pin.solvers.base import LevelReport, Solution
-from hyperik_pin.solvers.linalg import ABSOLUTE_RANK_TOLERANCE, damped_pinv, truncated_pinv
+from hyperik_pin.solvers.linalg import ABSOLUTE_RANK_TOLERANCE, DampedInverse
 from hyperik_pin.solvers.recursive import (
     ExactSolver,
     RecursiveSolver,
@@ -28,6 +28,31 @@ from hyperik_pin.solvers.recursive import (
     level_status,
 )
 from hyperik_pin.stack import StackProblem
+
+
+def truncated_pinv(a: np.ndarray) -> np.ndarray:
+    """The truncated pseudo-inverse in numpy (the library's is compiled)."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros((n, m))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    tiny = max(1e-7 * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
+    inv_s = np.where(s > tiny, 1.0 / np.where(s > tiny, s, 1.0), 0.0)
+    return (vt.T * inv_s) @ u.T
+
+
+def damped_pinv(a: np.ndarray, epsilon: float, max_damping: float) -> DampedInverse:
+    """The damped pseudo-inverse in numpy (the library's is compiled)."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n)))
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    sigma_min = float(s[-1])
+    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
+    rank = int(np.count_nonzero(s > max(1e-7 * float(s[0]), ABSOLUTE_RANK_TOLERANCE)))
+    inv_s = np.zeros_like(s)
+    inv_s[:rank] = s[:rank] / (s[:rank] ** 2 + lam2)
+    return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)), vt[:rank])
 
 
 class ReferenceKinematics(Kinematics):

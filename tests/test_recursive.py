@@ -466,7 +466,6 @@ def test_weighted_projector_with_full_shares_is_the_exact_projector(seed: int) -
     the orthogonal projector onto the rows' span, also with collinear rows (the escape
     and guard rows of one pair) and inside a null space."""
     from hyperik_pin._kernels import weighted_projector
-    from hyperik_pin.solvers.linalg import truncated_pinv
 
     rng = np.random.default_rng(50_000 + seed)
     n, m = int(rng.integers(5, 20)), int(rng.integers(1, 5))
@@ -477,7 +476,7 @@ def test_weighted_projector_with_full_shares_is_the_exact_projector(seed: int) -
     weights = rng.uniform(0.3, 1.0, m + 1)
     removed = weighted_projector(weights[:, None] * rows, weights, np.ones(m + 1), proj)
     jn = rows @ proj
-    np.testing.assert_allclose(removed, truncated_pinv(jn) @ jn @ proj, atol=1e-10)
+    np.testing.assert_allclose(removed, np.linalg.pinv(jn, rcond=1e-10) @ jn @ proj, atol=1e-10)
 
 
 def _row_fading_stack(rng: np.random.Generator, alpha: float) -> tuple[int, tuple[Level, ...]]:

@@ -16,21 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._kernels import ABSOLUTE_RANK_TOLERANCE
+from .._kernels import ABSOLUTE_RANK_TOLERANCE, damped_inverse, truncated_inverse
 from ..stack import FloatArray
 
 __all__ = ["ABSOLUTE_RANK_TOLERANCE", "DampedInverse", "damped_pinv", "truncated_pinv"]
 
 
-def truncated_pinv(a: FloatArray, rank_tolerance: float = 1e-7) -> FloatArray:
-    """Undamped pseudo-inverse with singular values below the tolerances set to zero."""
-    m, n = a.shape
-    if m == 0 or n == 0:
-        return np.zeros((n, m))
-    u, s, vt = np.linalg.svd(a, full_matrices=False)
-    tiny = max(rank_tolerance * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
-    inv_s = np.where(s > tiny, 1.0 / np.where(s > tiny, s, 1.0), 0.0)
-    return (vt.T * inv_s) @ u.T
+def truncated_pinv(a: FloatArray) -> FloatArray:
+    """Undamped pseudo-inverse with singular values below the tolerances set to zero
+    (:func:`hyperik_pin._kernels.truncated_inverse`)."""
+    return truncated_inverse(np.ascontiguousarray(a, dtype=np.float64))
 
 
 @dataclass(frozen=True)
@@ -39,7 +34,7 @@ class DampedInverse:
 
     Attributes:
         matrix: The damped pseudo-inverse, shape (n, m).
-        rank: Number of singular values above ``rank_tolerance * sigma_max``.
+        rank: Number of singular values above ``max(1e-7 sigma_max, ABSOLUTE_RANK_TOLERANCE)``.
         sigma_min: Smallest of the min(m, n) singular values (0 for an empty matrix).
         damping: λ used.
         row_basis: Orthonormal basis of the row space, :math:`V_r^T` (rank, n): the
@@ -62,22 +57,10 @@ class DampedInverse:
         return self.row_basis.T @ self.row_basis
 
 
-def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02,
-                rank_tolerance: float = 1e-7) -> DampedInverse:
-    """Damped pseudo-inverse of ``a`` (m, n); see the module docstring."""
-    m, n = a.shape
-    if m == 0 or n == 0:
-        return DampedInverse(np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n)))
-    u, s, vt = np.linalg.svd(a, full_matrices=False)
-    sigma_min = float(s[-1])
-    if sigma_min < epsilon:
-        lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2)
-    else:
-        lam2 = 0.0
-    tiny = max(rank_tolerance * float(s[0]), ABSOLUTE_RANK_TOLERANCE)
-    rank = int(np.count_nonzero(s > tiny))  # a prefix: LAPACK sorts s descending
-    inv_s = np.zeros_like(s)
-    kept = s[:rank]
-    inv_s[:rank] = kept / (kept * kept + lam2)  # > 0: kept > tiny > 0
-    return DampedInverse((vt.T * inv_s) @ u.T, rank, sigma_min, float(np.sqrt(lam2)),
-                         vt[:rank])
+def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02) -> DampedInverse:
+    """Damped pseudo-inverse of ``a`` (m, n); see the module docstring. The recursive
+    solvers compute the same inverse inside their compiled solve
+    (:func:`hyperik_pin._kernels.damped_inverse`); this is that kernel, for Python callers."""
+    matrix, rank, sigma_min, damping, basis = damped_inverse(
+        np.ascontiguousarray(a, dtype=np.float64), float(epsilon), float(max_damping))
+    return DampedInverse(matrix, int(rank), float(sigma_min), float(damping), basis)
