@@ -31,13 +31,6 @@ def _offset(cx: float, cy: float, cz: float, a: np.ndarray, v: np.ndarray, inv_v
     return t * v[0, i] - wx, t * v[1, i] - wy, t * v[2, i] - wz
 
 
-@njit(cache=True, inline="always")
-def _wanted(d: float, excluded: bool, influence: float, lowest: float) -> bool:
-    """Does a pair get critical points: not excluded, and within d_i or at its obstacle's
-    minimum (ties included)? (:func:`hyperik_pin.obstacles._needed` for the half-spaces.)"""
-    return not excluded and (d < influence or (d <= lowest and d < math.inf))
-
-
 @njit(cache=True)
 def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
                  starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
@@ -72,32 +65,30 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             v[c, i] = ends[i, c] - starts[i, c]
         inv_vv[i] = 1.0 / max(v[0, i] ** 2 + v[1, i] ** 2 + v[2, i] ** 2, _EPS)
     clear = np.empty((n_s, n_l))
-    lowest = np.full(n_s, math.inf)  # each sphere's minimum over the pairs that count
     for s in range(n_s):
         cx, cy, cz = centers[s, 0], centers[s, 1], centers[s, 2]
         big_r = radii[s]
         for i in range(n_l):
             ox, oy, oz = _offset(cx, cy, cz, a, v, inv_vv, i)
             clear[s, i] = math.sqrt(ox * ox + oy * oy + oz * oz) - big_r - link_radius[i]
-        for i in range(n_l):
-            if not excluded[s, i] and clear[s, i] < lowest[s]:
-                lowest[s] = clear[s, i]
-    m = 0  # the pairs that get points, counted first: outputs of their size only
-    for s in range(n_s):
-        if closed[s]:
-            for i in range(n_l):
-                m += _wanted(clear[s, i], excluded[s, i], influence[s], lowest[s])
-    rows = np.empty(m, dtype=np.int64)
-    links = np.empty(m, dtype=np.int64)
-    normals = np.empty((m, 3))
-    link_points = np.empty((m, 3))
-    sphere_points = np.empty((m, 3))
+    # outputs at capacity S·L, returned as views of their first m rows: measured, a
+    # counting pass to allocate exactly m costs more (3 µs of 36 at 100 x 50) than it saves
+    rows = np.empty(n_s * n_l, dtype=np.int64)
+    links = np.empty(n_s * n_l, dtype=np.int64)
+    normals = np.empty((n_s * n_l, 3))
+    link_points = np.empty((n_s * n_l, 3))
+    sphere_points = np.empty((n_s * n_l, 3))
     m = 0
     for s in range(n_s):
         if not closed[s]:
             continue
+        lowest = math.inf
         for i in range(n_l):
-            if not _wanted(clear[s, i], excluded[s, i], influence[s], lowest[s]):
+            if not excluded[s, i] and clear[s, i] < lowest:
+                lowest = clear[s, i]
+        for i in range(n_l):
+            d = clear[s, i]
+            if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
                 continue
             ox, oy, oz = _offset(centers[s, 0], centers[s, 1], centers[s, 2], a, v, inv_vv, i)
             norm = math.sqrt(ox * ox + oy * oy + oz * oz)
@@ -116,7 +107,7 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             sphere_points[m, 1] = centers[s, 1] + big_r * ny
             sphere_points[m, 2] = centers[s, 2] + big_r * nz
             m += 1
-    return clear, rows, links, normals, link_points, sphere_points
+    return clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m]
 
 
 # ------------------------------------------------------------------ recursive solve

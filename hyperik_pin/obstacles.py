@@ -322,8 +322,8 @@ def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray
             ) -> tuple[np.ndarray, np.ndarray]:
     """(row, link) of the pairs whose critical points are wanted, for clearances (K, L)
     of K obstacles: those within the influence distance and each obstacle's nearest
-    links (ties included), excluded pairs not counted (the rule of the sphere kernel,
-    ``_kernels._wanted``). Far pairs get no points: their cost grows with the near
+    links (ties included), excluded pairs not counted (the rule the sphere kernel
+    applies in its loop). Far pairs get no points: their cost grows with the near
     pairs, not all pairs."""
     clear = np.where(excluded, np.inf, clearance)
     need = clear < influence[:, None]
