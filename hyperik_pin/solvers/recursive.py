@@ -50,19 +50,17 @@ def _check_shapes(problem: StackProblem, solver: str) -> None:
     """Every array of the problem has the shape the compiled solve reads (it does not check
     indices): a clear error instead of reading past an array."""
     n = problem.nv
-    if np.shape(problem.lower) != (n,) or np.shape(problem.upper) != (n,):
+    if problem.lower.shape != (n,) or np.shape(problem.upper) != (n,):
         raise SolverError(f"{solver}: bounds of shapes {np.shape(problem.lower)}, "
                           f"{np.shape(problem.upper)}; expected ({n},)")
     for k, level in enumerate(problem.levels):
         eq, ineq = level.equalities, level.inequalities
-        m, p = np.shape(eq.matrix)[0], np.shape(ineq.matrix)[0]
-        if (np.shape(eq.matrix) != (m, n) or np.shape(eq.target) != (m,)
-                or np.shape(eq.activation) != (m,)):
+        m, p = eq.matrix.shape[0], ineq.matrix.shape[0]
+        if not (eq.matrix.shape == (m, n) and eq.target.shape == eq.activation.shape == (m,)):
             raise SolverError(f"{solver}: level {k} ({level.name!r}): equality shapes "
                               f"{np.shape(eq.matrix)}, {np.shape(eq.target)}, "
                               f"{np.shape(eq.activation)} do not match (m, {n}), (m,), (m,)")
-        if (np.shape(ineq.matrix) != (p, n) or np.shape(ineq.lower) != (p,)
-                or np.shape(ineq.upper) != (p,)):
+        if not (ineq.matrix.shape == (p, n) and ineq.lower.shape == ineq.upper.shape == (p,)):
             raise SolverError(f"{solver}: level {k} ({level.name!r}): inequality shapes "
                               f"{np.shape(ineq.matrix)}, {np.shape(ineq.lower)}, "
                               f"{np.shape(ineq.upper)} do not match (p, {n}), (p,), (p,)")
