@@ -35,7 +35,8 @@ def _offset(cx: float, cy: float, cz: float, a: np.ndarray, v: np.ndarray, inv_v
 def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
                  starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
                  influence: np.ndarray, closed: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray, np.ndarray]:
     """Clearance of every (sphere, capsule link) pair and the critical points of the pairs
     that need them.
 
@@ -53,7 +54,9 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
         that are not excluded and lie within d_i or at their sphere's minimum (ties
         included), in row-major order: sphere row, link, unit normal (from the sphere to
         the link; +z for a centre on the axis), link point and sphere point, shapes (m,),
-        (m,), (m, 3), (m, 3), (m, 3).
+        (m,), (m, 3), (m, 3), (m, 3); then ``near`` (S, L), the pairs of ``closed``
+        spheres within d_i that are not excluded, and ``index`` (S, L), each pair's row in
+        those outputs (-1: no points).
     """
     n_s, n_l = centers.shape[0], starts.shape[0]
     a = np.empty((3, n_l))
@@ -78,6 +81,8 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     normals = np.empty((n_s * n_l, 3))
     link_points = np.empty((n_s * n_l, 3))
     sphere_points = np.empty((n_s * n_l, 3))
+    near = np.zeros((n_s, n_l), dtype=np.bool_)
+    index = np.full((n_s, n_l), -1, dtype=np.int64)
     m = 0
     for s in range(n_s):
         if not closed[s]:
@@ -97,6 +102,8 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             else:
                 nx, ny, nz = 0.0, 0.0, 1.0
             rows[m], links[m] = s, i
+            near[s, i] = d < influence[s]
+            index[s, i] = m
             normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
             r = link_radius[i]
             link_points[m, 0] = centers[s, 0] + ox - r * nx
@@ -107,7 +114,24 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             sphere_points[m, 1] = centers[s, 1] + big_r * ny
             sphere_points[m, 2] = centers[s, 2] + big_r * nz
             m += 1
-    return clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m]
+    return (clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m], near,
+            index)
+
+
+@njit(cache=True)
+def any_below_floor(landed: np.ndarray, now: np.ndarray, guard: np.ndarray) -> bool:
+    """Does any pair land below ``min(now, guard) - 1e-12``? ``landed`` and ``now`` (O, L)
+    [m], ``guard`` (O,) [m]: the step check's test (``Controller._check_step``), without
+    forming the floor table."""
+    for k in range(landed.shape[0]):
+        g = guard[k]
+        for i in range(landed.shape[1]):
+            floor = now[k, i]
+            if g < floor:  # np.minimum: a NaN clearance makes a NaN floor, never failed
+                floor = g
+            if landed[k, i] < floor - 1e-12:
+                return True
+    return False
 
 
 # ------------------------------------------------------------------ recursive solve

@@ -12,6 +12,7 @@ from typing import Literal
 
 import numpy as np
 
+from ._kernels import any_below_floor
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -214,6 +215,7 @@ class Controller:
         self.scales_steps = s.step_check and (method in GUARDED_METHODS
                                               or method in INEQUALITY_METHODS)
         self._guard_floor = 0.5 * dm[:, None]
+        self._guard_floor_row = np.ascontiguousarray(self._guard_floor[:, 0])
         self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
         self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
@@ -366,12 +368,16 @@ class Controller:
         the landing is then checked on every pair. Methods that do not handle obstacles
         are only checked.
         """
-        floor = np.minimum(state.pairs.clearance, self._guard_floor) - 1e-12
         landing = self._land(q, qdot)
-        failed = landing[1].pairs.clearance < floor
-        if not failed.any() or not self.scales_steps:
+        if not any_below_floor(landing[1].pairs.clearance, state.pairs.clearance,
+                               self._guard_floor_row):
             self._landed = landing
-            return qdot, 1.0, not failed.any()
+            return qdot, 1.0, True
+        floor = np.minimum(state.pairs.clearance, self._guard_floor) - 1e-12
+        failed = landing[1].pairs.clearance < floor
+        if not self.scales_steps:
+            self._landed = landing
+            return qdot, 1.0, False
         rest = np.clip(0.0, problem.lower, problem.upper)
         watched = failed
         hi = 1.0
@@ -405,7 +411,7 @@ class Controller:
     def _near_pairs(self, state: ObstacleState) -> NearPairs | None:
         """Every near pair with its J_d, for the first-order check (and the guard rows)."""
         pairs = state.pairs
-        obs, links = np.nonzero(pairs.near)
+        obs, links = pairs.near_pairs()
         if obs.size == 0:
             return None
         points, _, normals = pairs.points(obs, links)

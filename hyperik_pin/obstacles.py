@@ -250,6 +250,10 @@ class PairDistances:
         pair_link_points: Critical point on the link [m], shape (m, 3).
         pair_obstacle_points: Matching point on the obstacle [m], shape (m, 3).
         pair_normals: Unit direction increasing the clearance, shape (m, 3).
+        influence: The influence distance of each obstacle that ``near`` was formed
+            with [m], shape (O,) (``None``: not recorded).
+        near_list: ``np.nonzero(near)`` when the engine already had it (the sphere
+            kernel lists its pairs in that order); read it through :meth:`near_pairs`.
     """
 
     clearance: FloatArray
@@ -258,6 +262,25 @@ class PairDistances:
     pair_link_points: FloatArray
     pair_obstacle_points: FloatArray
     pair_normals: FloatArray
+    influence: FloatArray | None = field(default=None, compare=False)
+    near_list: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False,
+                                                            repr=False)
+
+    def near_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(obstacle, link) indices of the near pairs, row-major: ``np.nonzero(near)``,
+        formed once (a scan of the (O, L) table costs more than the tick's other uses
+        of it)."""
+        if self.near_list is None:
+            object.__setattr__(self, "near_list", np.nonzero(self.near))
+        assert self.near_list is not None
+        return self.near_list
+
+    def within(self, influence: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+        """(obstacle, link) of the pairs with clearance below ``influence`` (O,) [m],
+        row-major; :meth:`near_pairs` when it is the influence ``near`` was formed with."""
+        if self.influence is not None and np.array_equal(influence, self.influence):
+            return self.near_pairs()
+        return np.nonzero(self.clearance < np.asarray(influence)[:, None])
 
     @staticmethod
     def from_dense(clearance: FloatArray, link_points: FloatArray, obstacle_points: FloatArray,
@@ -396,6 +419,9 @@ class DistanceEngine:
         self._any_excluded = bool(self.excluded.any())
         # every obstacle round (so in order): the sphere kernel's clearances are the table
         self._all_round = 0 < self._round.size == len(obstacles)
+        # ... and every one a sphere without zones: the kernel's pairs, row-major, hold
+        # every near pair and no other obstacle's pairs
+        self._all_spheres = self._all_round and bool(self._round_closed.all())
         self._influence = np.array([obs.influence_distance for obs in obstacles]).reshape(-1)
         self._round_excluded = self.excluded[self._round]
         self._round_influence = self._influence[self._round]
@@ -617,9 +643,15 @@ class DistanceEngine:
         found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
-            clear, s, link, n, p_link, p_obs = sphere_pairs(
+            clear, s, link, n, p_link, p_obs, near, index = sphere_pairs(
                 self._round_centers, self._round_radii, r, starts, ends, self._round_excluded,
                 self._round_influence, self._round_closed)
+            if self._all_spheres:  # the kernel's tables are the engine's, in order
+                if self._any_excluded:
+                    clear[self.excluded] = np.inf
+                mine = near[s, link]
+                return PairDistances(clear, near, index, p_link, p_obs, n, self._influence,
+                                     (s[mine], link[mine]))
             if s.size:
                 found.append((self._round[s], link, p_link, p_obs, n))
         if self._all_round:  # every obstacle round, in order: the kernel's is the table
@@ -672,13 +704,13 @@ class DistanceEngine:
         index = np.full((n_obs, n_links), -1, dtype=np.int64)
         if not found:
             empty = np.zeros((0, 3))
-            return PairDistances(clearance, near, index, empty, empty, empty)
+            return PairDistances(clearance, near, index, empty, empty, empty, self._influence)
         if len(found) == 1:
             k, link, p_link, p_obs, n = found[0]
         else:
             k, link, p_link, p_obs, n = (np.concatenate(part) for part in zip(*found, strict=True))
         index[k, link] = np.arange(k.shape[0])
-        return PairDistances(clearance, near, index, p_link, p_obs, n)
+        return PairDistances(clearance, near, index, p_link, p_obs, n, self._influence)
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

@@ -476,3 +476,22 @@ def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, ra
     for rows in (reused, task.inequality_rows(kin, state, marked)):
         np.testing.assert_allclose(rows.matrix, plain.matrix, rtol=0, atol=1e-15)
         np.testing.assert_array_equal(rows.lower, plain.lower)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_step_check_floor_test_equals_the_numpy_table(seed: int) -> None:
+    """The compiled step-check test (any pair landing below min(clearance now, d_m / 2))
+    against the table the numpy version formed, with NaN, inf and exact ties."""
+    from hyperik_pin._kernels import any_below_floor
+
+    rng = np.random.default_rng(40 + seed)
+    for _ in range(200):
+        shape = (int(rng.integers(1, 6)), int(rng.integers(1, 8)))
+        now = np.round(rng.uniform(-0.05, 0.2, shape), 2)
+        guard = np.round(rng.uniform(0.0, 0.05, shape[0]), 2)
+        landed = now + np.round(rng.normal(0.0, 0.02, shape), 2) * (rng.uniform(size=shape) < 0.3)
+        for table in (now, landed):
+            table[rng.uniform(size=shape) < 0.05] = np.nan
+            table[rng.uniform(size=shape) < 0.05] = np.inf
+        want = bool(np.any(landed < np.minimum(now, guard[:, None]) - 1e-12))
+        assert any_below_floor(landed, now, guard) == want

@@ -620,6 +620,28 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
         assert gap @ normal == pytest.approx(pairs.clearance[k, link], abs=1e-9)
     far = ~with_points  # far pairs keep zero points: their cost is not paid
     assert not pairs.normals[far].any() and not pairs.link_points[far].any()
+    # the near pairs as the kernel lists them: np.nonzero's pairs, in its order
+    assert pairs.near_list is not None
+    for got, want in zip(pairs.near_pairs(), np.nonzero(expected < 0.1), strict=True):
+        np.testing.assert_array_equal(got, want)
+    other = np.full(20, 0.3)  # another influence distance: its own scan, not the list
+    for got, want in zip(pairs.within(other), np.nonzero(expected < 0.3), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_near_pairs_of_mixed_worlds_are_the_near_table() -> None:
+    """With a half-space and a box beside the spheres the engine has no ready list:
+    near_pairs() scans the near table; the guard rows' pairs are the same either way."""
+    rng = np.random.default_rng(77)
+    starts, ends = random_segments(rng, 12, spread=0.3)
+    obstacles = (sphere("s", starts[3] + [0.0, 0.0, 0.12], 0.05),
+                 ceiling(float(np.max(starts[:, 2])) + 0.05, 0.1),
+                 Obstacle("b", "repulsive_box", starts[7] + [0.0, 0.0, 0.1], 0.02, 0.1,
+                          half_extents=np.array([0.05, 0.05, 0.05])))
+    pairs = DistanceEngine(obstacles, np.full(12, 0.01)).compute(starts, ends)
+    assert pairs.near_list is None and pairs.near.any()
+    for got, want in zip(pairs.near_pairs(), np.nonzero(pairs.near), strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("seed", range(4))

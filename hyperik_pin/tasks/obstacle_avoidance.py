@@ -72,7 +72,7 @@ class ObstacleAvoidanceTask:
             return (obs, state.critical_link[obs], state.clearance[obs],
                     state.link_point[obs], state.normal[obs])
         pairs = state.pairs
-        obs, link = np.nonzero(pairs.clearance < self.influence_distance[:, None])
+        obs, link = pairs.within(self.influence_distance)
         points, _, normals = pairs.points(obs, link)
         return obs, link, pairs.clearance[obs, link], points, normals
 
