@@ -591,8 +591,9 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
     (the highest violated level first), and the figures of the report.
 
     Args:
-        eq_a, eq_b, eq_w, eq_off: Every level's activation-weighted equality rows (R, n),
-            targets (R,), activations (R,); level k is rows ``eq_off[k]:eq_off[k + 1]``.
+        eq_a, eq_b, eq_w, eq_off: Every level's equality rows (R, n), targets (R,) and
+            activations (R,), each row and target weighted by its activation here; level k
+            is rows ``eq_off[k]:eq_off[k + 1]``.
         in_c, in_lo, in_hi, in_off: Every level's inequality rows (P, n) and bounds (P,),
             level k is rows ``in_off[k]:in_off[k + 1]``.
         lower, upper: Velocity bounds (n,).
@@ -601,10 +602,18 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
         (qdot clipped to the bounds, rank (K,), σ_min (K,), λ (K,), saturation passes,
         equality residual ``|A qdot - b|`` (K,), ``|b|`` (K,), inequality slack
         ``|max(0, l - C qdot, C qdot - u)|`` (K,), rows that acted (activated equality rows
-        and held inequality rows) (K,)).
+        and held inequality rows) (K,), joints at a bound (to 1e-9) (n,), their count,
+        and the number of finite bounds).
     """
     n = lower.shape[0]
     n_levels = eq_off.shape[0] - 1
+    weighted_a = np.empty(eq_a.shape)
+    weighted_b = np.empty(eq_b.shape[0])
+    for i in range(eq_a.shape[0]):
+        for j in range(n):
+            weighted_a[i, j] = eq_a[i, j] * eq_w[i]
+        weighted_b[i] = eq_b[i] * eq_w[i]
+    eq_a, eq_b = weighted_a, weighted_b
     n_in = in_c.shape[0]
     active = np.zeros(n_in, dtype=np.bool_)
     values = np.zeros(n_in)
@@ -675,7 +684,15 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
             n_active[k] += eq_w[i] > 0.0
         for i in range(in_off[k], in_off[k + 1]):
             n_active[k] += active[i]
-    return qdot, ranks, smins, damps, passes, residual, target_norm, slack, n_active
+    saturated = np.zeros(n, dtype=np.bool_)
+    n_sat = 0
+    finite = 0
+    for i in range(n):
+        saturated[i] = qdot[i] >= upper[i] - 1e-9 or qdot[i] <= lower[i] + 1e-9
+        n_sat += saturated[i]
+        finite += math.isfinite(lower[i]) + math.isfinite(upper[i])
+    return (qdot, ranks, smins, damps, passes, residual, target_norm, slack, n_active, saturated,
+            n_sat, finite)
 
 
 # ------------------------------------------------------------------ hierarchical QP

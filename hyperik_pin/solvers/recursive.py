@@ -66,6 +66,20 @@ def _check_shapes(problem: StackProblem, solver: str) -> None:
                               f"{np.shape(ineq.upper)} do not match (p, {n}), (p,), (p,)")
 
 
+def _stacked(parts: list, n: int, total: int, names: tuple[str, str, str]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The levels' (matrix, vector, vector) fields ``names`` stacked, as float64: (total, n),
+    (total,), (total,); the arrays themselves when one level has all the rows."""
+    if total == 0:
+        return np.zeros((0, n)), np.zeros(0), np.zeros(0)
+    full = [part for part in parts if getattr(part, names[0]).shape[0]]
+    if len(full) == 1:
+        out = tuple(getattr(full[0], name) for name in names)
+    else:
+        out = tuple(np.concatenate([getattr(part, name) for part in full]) for name in names)
+    return tuple(np.ascontiguousarray(x, dtype=np.float64) for x in out)  # type: ignore[return-value]
+
+
 def level_status(residual: float, target_norm: float, rows: int,
                  tolerance: float = 1e-6) -> LevelStatus:
     if rows == 0:
@@ -135,52 +149,43 @@ class RecursiveSolver(Solver):
         start = time.perf_counter()
         levels = problem.levels
         n = problem.nv
-        _check_shapes(problem, self.name)
-        eqs = [lv.equalities for lv in levels]
-        ineqs = [lv.inequalities for lv in levels]
-        eq_w = np.concatenate([eq.activation for eq in eqs]) if eqs else np.zeros(0)
-        eq_a = (np.concatenate([eq.matrix for eq in eqs]).reshape(-1, n) if eqs
-                else np.zeros((0, n))) * eq_w[:, None]
-        eq_b = (np.concatenate([eq.target for eq in eqs]) if eqs else np.zeros(0)) * eq_w
-        eq_off, in_off = np.zeros(len(levels) + 1, dtype=np.int64), np.zeros(len(levels) + 1, dtype=np.int64)
-        for k, (eq, ineq) in enumerate(zip(eqs, ineqs, strict=True)):
-            eq_off[k + 1] = eq_off[k] + eq.matrix.shape[0]
-            in_off[k + 1] = in_off[k] + ineq.matrix.shape[0]
-        if in_off[-1]:
-            in_c = np.concatenate([ineq.matrix for ineq in ineqs]).reshape(-1, n)
-            in_lo = np.concatenate([ineq.lower for ineq in ineqs])
-            in_hi = np.concatenate([ineq.upper for ineq in ineqs])
-        else:
-            in_c, in_lo, in_hi = np.zeros((0, n)), np.zeros(0), np.zeros(0)
         lower = np.asarray(problem.lower, dtype=np.float64)
         upper = np.asarray(problem.upper, dtype=np.float64)
-        (qdot, ranks, smins, damps, passes, residual, target_norm, slack,
-         acted) = solve_recursive(
-            eq_a.astype(np.float64, copy=False), eq_b.astype(np.float64, copy=False),
-            eq_w.astype(np.float64, copy=False), eq_off, in_c.astype(np.float64, copy=False),
-            in_lo.astype(np.float64, copy=False), in_hi.astype(np.float64, copy=False), in_off,
-            lower, upper,
+        _check_shapes(problem, self.name)
+        n_levels = len(levels)
+        eq_off = np.zeros(n_levels + 1, dtype=np.int64)
+        in_off = np.zeros(n_levels + 1, dtype=np.int64)
+        rows = [0] * n_levels  # equality + inequality rows of each level
+        eq_r = in_r = 0
+        for k, level in enumerate(levels):
+            m, p = level.equalities.matrix.shape[0], level.inequalities.matrix.shape[0]
+            eq_r += m
+            in_r += p
+            eq_off[k + 1], in_off[k + 1], rows[k] = eq_r, in_r, m + p
+        eq_a, eq_b, eq_w = _stacked([lv.equalities for lv in levels], n, eq_r,
+                                    ("matrix", "target", "activation"))
+        in_c, in_lo, in_hi = _stacked([lv.inequalities for lv in levels], n, in_r,
+                                      ("matrix", "lower", "upper"))
+        (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
+         n_sat, finite) = solve_recursive(
+            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower, upper,
             self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
             self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance)
         elapsed = time.perf_counter() - start
-        saturated = (qdot >= upper - 1e-9) | (qdot <= lower + 1e-9)
-        n_sat = int(np.count_nonzero(saturated))
-        finite = int(np.count_nonzero(np.isfinite(lower)) + np.count_nonzero(np.isfinite(upper)))
         passes = int(passes)
-        reports = [LevelReport("joint_limits", finite, n_sat, n - n_sat, 0.0, 0.0, 0.0, "ok",
-                               passes, elapsed)]
-        for k, (eq, ineq) in enumerate(zip(eqs, ineqs, strict=True)):
-            rows = eq.rows + ineq.rows
+        reports = [LevelReport("joint_limits", int(finite), int(n_sat), n - int(n_sat), 0.0, 0.0,
+                               0.0, "ok", passes, elapsed)]
+        for k, level in enumerate(levels):
             res = float(residual[k])
-            status = level_status(res, float(target_norm[k]), rows)
-            if ineq.rows:
+            status = level_status(res, float(target_norm[k]), rows[k])
+            if level.inequalities.matrix.shape[0]:
                 gap = float(slack[k])
                 if gap > self.infeasible_tolerance:
                     status = "infeasible"
                 elif gap > self.inequality_tolerance and status == "ok":
                     status = "degraded"  # met up to the damping of a near-singular row
                 res = max(res, gap)
-            reports.append(LevelReport(levels[k].name, rows, int(acted[k]), int(ranks[k]),
+            reports.append(LevelReport(level.name, rows[k], int(acted[k]), int(ranks[k]),
                                        float(smins[k]), float(damps[k]), res, status, passes,
                                        0.0))
         return Solution(qdot, tuple(reports), saturated)
