@@ -290,7 +290,8 @@ class Controller:
             guard = (self.obstacle_guard_task.inequality_rows(kin, state, self._near)
                      if self.settings.obstacle_guard and self.method in GUARDED_METHODS
                      else InequalityRows.empty(self.robot.nv))
-            obstacle_level = Level("obstacles", self.obstacle_task.equality_rows(kin, state),
+            obstacle_level = Level("obstacles",
+                                   self.obstacle_task.equality_rows(kin, state, self._near),
                                    guard)
         pose = self.pose_task.equality_rows(kin, target_pos, target_vel)
         pose_level = Level("pose", pose, InequalityRows.empty(self.robot.nv))

@@ -478,6 +478,41 @@ def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, ra
         np.testing.assert_array_equal(rows.lower, plain.lower)
 
 
+def test_escape_rows_take_known_jacobians_only_of_their_own_pairs(make_random_snake,
+                                                                  random_q) -> None:
+    """The per-obstacle escape rows take the J_d of their critical pairs from the near
+    pairs the controller hands over, found by pair (not by position), and compute them
+    for pairs that are not there."""
+    from hyperik_pin.obstacles import ObstacleState
+    from hyperik_pin.tasks.obstacle_avoidance import NearPairs
+
+    rng = np.random.default_rng(92_000)
+    robot = make_random_snake(rng, "xz", joints=8)
+    q = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q, 6, True)
+    controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), "exact")
+    kin = controller.kinematics
+    kin.update(q)
+    state = ObstacleState.from_pairs(controller.distances.compute(kin.segment_start,
+                                                                  kin.segment_end))
+    task = controller.obstacle_task
+    plain = task.equality_rows(kin, state)
+    near = controller._near_pairs(state)
+    assert near is not None and plain.rows >= 2 and near.obstacles.size > plain.rows
+    order = rng.permutation(near.obstacles.size)  # the same pairs in another order
+    shuffled = NearPairs(near.obstacles[order], near.links[order], near.clearance[order],
+                         near.jacobians[order])
+    crit = state.critical_link
+    other = np.array([(k, (crit[k] + 1) % robot.segments.count) for k in near.obstacles])
+    foreign = NearPairs(other[:, 0], other[:, 1], near.clearance,  # none of the rows' pairs
+                        np.full_like(near.jacobians, np.nan))
+    for known in (near, shuffled, foreign):
+        rows = task.equality_rows(kin, state, known)
+        np.testing.assert_array_equal(rows.matrix, plain.matrix)
+        np.testing.assert_array_equal(rows.target, plain.target)
+        np.testing.assert_array_equal(rows.activation, plain.activation)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_step_check_floor_test_equals_the_numpy_table(seed: int) -> None:
     """The compiled step-check test (any pair landing below min(clearance now, d_m / 2))

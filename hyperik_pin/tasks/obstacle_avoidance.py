@@ -86,8 +86,29 @@ class ObstacleAvoidanceTask:
         fn = cosine_activation if self.activation == "smooth" else binary_activation
         return fn(state.clearance, self.critical_distance, self.influence_distance)
 
-    def equality_rows(self, kin: Kinematics, state: ObstacleState) -> EqualityRows:
-        """Escape-velocity rows with their activations (thesis 3.13 / 3.19)."""
+    def _known_rows(self, state: ObstacleState, known: NearPairs | None, obs: np.ndarray,
+                    links: np.ndarray) -> np.ndarray | None:
+        """Rows of ``known`` holding the pairs (obs, links), or ``None`` when some pair is
+        not among them. ``known`` lists its pairs row-major, as the near pairs are."""
+        if known is None or not obs.size:
+            return None
+        if obs is known.obstacles and links is known.links:
+            return np.arange(obs.size)
+        n_links = state.pairs.clearance.shape[1]
+        keys = known.obstacles * n_links + known.links
+        wanted = obs * n_links + links
+        rows = np.searchsorted(keys, wanted)
+        if (rows >= keys.size).any() or not np.array_equal(keys[rows], wanted):
+            return None
+        return rows
+
+    def equality_rows(self, kin: Kinematics, state: ObstacleState,
+                      known: NearPairs | None = None) -> EqualityRows:
+        """Escape-velocity rows with their activations (thesis 3.13 / 3.19).
+
+        ``known``: pairs whose reduced Jacobians the caller already has (the near pairs);
+        the rows of the pairs among them are taken from it.
+        """
         n = kin.robot.nv
         obs, links, dist, points, normals = self._active_pairs(state)
         if obs.size == 0:
@@ -95,7 +116,9 @@ class ObstacleAvoidanceTask:
         fn = cosine_activation if self.activation == "smooth" else binary_activation
         dm, di = self.critical_distance[obs], self.influence_distance[obs]
         alpha = fn(dist, dm, di)
-        jd = self.reduced_jacobians(kin, links, points, normals)
+        rows = self._known_rows(state, known, obs, links)
+        jd = (self.reduced_jacobians(kin, links, points, normals) if rows is None
+              else known.jacobians[rows])  # type: ignore[union-attr]
         escape = self.gain * (di - dist)
         if self.combine == "sum":
             excess = di - dist
@@ -113,14 +136,20 @@ class ObstacleAvoidanceTask:
         are exactly this task's pairs (``per_link`` rows of the near pairs, usually).
         """
         n = kin.robot.nv
+        if self.rows == "per_link" and known is not None:  # usually exactly the known pairs
+            obs, links = state.pairs.within(self.influence_distance)
+            if obs.size == 0:
+                return InequalityRows.empty(n)
+            if (obs is known.obstacles and links is known.links) or (
+                    np.array_equal(obs, known.obstacles) and np.array_equal(links, known.links)):
+                ds, di = self.safety_distance[obs], self.influence_distance[obs]
+                dist = state.pairs.clearance[obs, links]
+                lower = -self.damper_gain * (dist - ds) / (di - ds)
+                return InequalityRows(known.jacobians, lower, np.full(obs.size, np.inf))
         obs, links, dist, points, normals = self._active_pairs(state)
         if obs.size == 0:
             return InequalityRows.empty(n)
         ds, di = self.safety_distance[obs], self.influence_distance[obs]
-        if (known is not None and np.array_equal(known.obstacles, obs)
-                and np.array_equal(known.links, links)):
-            jd = known.jacobians
-        else:
-            jd = self.reduced_jacobians(kin, links, points, normals)
+        jd = self.reduced_jacobians(kin, links, points, normals)
         lower = -self.damper_gain * (dist - ds) / (di - ds)
         return InequalityRows(jd, lower, np.full(obs.size, np.inf))
