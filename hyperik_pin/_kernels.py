@@ -729,3 +729,109 @@ def complement_basis(row_basis: np.ndarray) -> np.ndarray:
             for j in range(m):
                 q[i, k + j] -= coeff * v[j]
     return np.ascontiguousarray(q[:, r:])
+
+
+@njit(cache=True)
+def box_projection(matrix: np.ndarray, low: np.ndarray, high: np.ndarray, g: np.ndarray,
+                   tolerance: float, max_iterations: int
+                   ) -> tuple[np.ndarray, np.ndarray, bool]:
+    r"""``min ||z + g||² s.t. low <= matrix z <= high`` by a primal active set from z = 0.
+
+    The minimum-norm level of ``hqp`` in ``z`` (``Z`` orthonormal: :math:`\|x + Zz\|^2 =
+    \|z + g\|^2 + c` with :math:`g = Z^T x`). ``low <= 0 <= high`` (the carried rows are
+    relaxed to contain 0), so z = 0 is feasible. Each iteration takes the step to the
+    minimiser on the working set's rows (projected gradient, QR of the rows) and stops at
+    the first row it would cross, which joins the set; at a minimiser of the set, the row
+    with the most negative multiplier leaves it, and with none the point is optimal (KKT).
+    A blocking row has a non-zero rate along a step its set does not change, so the
+    working set stays linearly independent.
+
+    Args:
+        matrix: Rows (k, m); low, high: their bounds (k,), ``±inf`` allowed.
+        g: (m,). tolerance: how far a row may miss its bound, and the multiplier and step
+            size counted as zero. max_iterations: cap, after which ``ok`` is False.
+
+    Returns:
+        (z (m,), binding rows (k,), ok): ``ok`` only for a point that keeps every row to
+        ``tolerance`` and meets the optimality conditions.
+    """
+    k, m = matrix.shape
+    z = np.zeros(m)
+    side = np.zeros(k, dtype=np.int64)  # +1: held at low, -1: held at high, 0: free
+    order = np.empty(k, dtype=np.int64)  # working set, in the order rows joined it
+    size = 0
+    scale = 1.0
+    for c in range(m):
+        scale = max(scale, abs(g[c]))
+    for _ in range(max_iterations):
+        y = np.empty(m)  # gradient z + g
+        for c in range(m):
+            y[c] = z[c] + g[c]
+        nu = np.zeros(size)
+        p = np.empty(m)
+        if size == 0:
+            for c in range(m):
+                p[c] = -y[c]
+        else:
+            rows_t = np.empty((m, size))
+            for j in range(size):
+                for c in range(m):
+                    rows_t[c, j] = matrix[order[j], c]
+            q, r = np.linalg.qr(rows_t)  # rows^T = q r, (m, size), (size, size)
+            qty = np.zeros(size)
+            for j in range(size):
+                for c in range(m):
+                    qty[j] += q[c, j] * y[c]
+            for c in range(m):
+                proj = 0.0
+                for j in range(size):
+                    proj += q[c, j] * qty[j]
+                p[c] = proj - y[c]  # -(I - Q Q^T) y
+            for j in range(size - 1, -1, -1):  # nu = r^-1 q^T y (back substitution)
+                acc = qty[j]
+                for i in range(j + 1, size):
+                    acc -= r[j, i] * nu[i]
+                nu[j] = acc / r[j, j] if r[j, j] != 0.0 else 0.0
+        step = 0.0
+        for c in range(m):
+            step = max(step, abs(p[c]))
+        if step <= 1e-13 * scale:
+            worst, worst_j = -tolerance, -1  # lambda_i = side_i nu_i >= 0 at a minimiser
+            for j in range(size):
+                lam = side[order[j]] * nu[j]
+                if lam < worst:
+                    worst, worst_j = lam, j
+            if worst_j < 0:
+                for i in range(k):  # the point must keep every row
+                    value = _dot(matrix[i], z)
+                    if value < low[i] - tolerance or value > high[i] + tolerance:
+                        return z, side != 0, False
+                return z, side != 0, True
+            side[order[worst_j]] = 0
+            for j in range(worst_j, size - 1):
+                order[j] = order[j + 1]
+            size -= 1
+            continue
+        alpha, block, block_side = 1.0, -1, 0
+        for i in range(k):
+            if side[i] != 0:
+                continue
+            rate = _dot(matrix[i], p)
+            if rate > 1e-15 and high[i] < math.inf:
+                reach = (high[i] - _dot(matrix[i], z)) / rate
+                if reach < alpha:
+                    alpha, block, block_side = reach, i, -1
+            elif rate < -1e-15 and low[i] > -math.inf:
+                reach = (low[i] - _dot(matrix[i], z)) / rate
+                if reach < alpha:
+                    alpha, block, block_side = reach, i, 1
+        alpha = max(alpha, 0.0)
+        for c in range(m):
+            z[c] += alpha * p[c]
+        if block >= 0:
+            if size == m:  # no room for another independent row: give up
+                return z, side != 0, False
+            side[block] = block_side
+            order[size] = block
+            size += 1
+    return z, side != 0, False

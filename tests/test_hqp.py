@@ -566,3 +566,40 @@ def test_complement_basis_is_an_orthonormal_complement(seed: int) -> None:
     np.testing.assert_allclose(full @ full.T, np.eye(n), atol=1e-12)
     # more rows than n (the cascade's rank tests can leave one more, by rounding): none left
     assert _complement_basis(np.vstack([np.eye(n), rows[:1] if r else np.eye(n)[:1]])).shape == (n, 0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_minimum_norm_active_set_matches_a_qp(seed: int) -> None:
+    """The compiled active set of the minimum-norm level against daqp on the same
+    projection, ``min ||z + g||² s.t. low <= M z <= high`` with 0 feasible: random rows,
+    one- and two-sided, with dependent rows, ties at zero and rows that bind."""
+    from hyperik_pin._kernels import box_projection
+
+    rng = np.random.default_rng(4200 + seed)
+    settled = 0
+    for _ in range(60):
+        m = int(rng.integers(1, 12))
+        k = int(rng.integers(1, 3 * m + 2))
+        matrix = rng.normal(size=(k, m))
+        if k > 2:
+            matrix[2] = 2.0 * matrix[0]  # a dependent row
+        low = -rng.uniform(0.0, 0.5, k) * (rng.uniform(size=k) < 0.8)  # some ties at 0
+        high = rng.uniform(0.0, 0.5, k)
+        low[rng.uniform(size=k) < 0.2] = -np.inf
+        high[rng.uniform(size=k) < 0.2] = np.inf
+        g = rng.normal(scale=2.0, size=m)
+        z, binding, ok = box_projection(matrix, low, high, g, 1e-9, 4 * (k + m) + 16)
+        finite_l, finite_h = np.isfinite(low), np.isfinite(high)
+        rows = np.vstack((matrix[finite_h], -matrix[finite_l]))
+        bounds = np.concatenate((high[finite_h], -low[finite_l]))
+        want = qpsolvers.solve_qp(np.eye(m), g, rows, bounds, solver="daqp",
+                                  )
+        assert want is not None
+        if not ok:
+            continue
+        settled += 1
+        np.testing.assert_allclose(z, want, rtol=0, atol=1e-7)
+        values = matrix @ z
+        assert (values >= low - 1e-9).all() and (values <= high + 1e-9).all()
+        assert not binding[(values > low + 1e-7) & (values < high - 1e-7)].any()
+    assert settled >= 55  # it settles on almost every draw (the QP handles the rest)

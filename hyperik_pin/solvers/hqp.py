@@ -57,7 +57,10 @@ Numerics and speed:
   :math:`P = I - R^\top R` (zero without equality rows). If the result keeps the bounds,
   the kept slacks and the level's own inequality rows (to ``tolerance``), it *is* the
   level's optimum (an unconstrained optimum that is feasible). The minimum-norm level
-  likewise tries :math:`R^\top R\, x_K` first. In the usual tick (no bound binding,
+  likewise tries :math:`R^\top R\, x_K` first; when that misses a carried row it is a
+  projection onto the carried rows (identity Hessian in :math:`z`), solved by a primal
+  active set in one compiled call (:func:`hyperik_pin._kernels.box_projection`), and by
+  the QP below only if that does not settle. In the usual tick (no bound binding,
   obstacles satisfied by the pose step) no QP runs at all;
 * otherwise a QP in :math:`(z, w)` is solved on a *working set* of the carried
   constraints: those the closed-form step violates and those that bound at this level
@@ -93,7 +96,7 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import complement_basis
+from .._kernels import box_projection, complement_basis
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -668,6 +671,17 @@ class _Cascade:
         if nz == 0:
             return
         gradient = z_basis.T @ x
+        # A projection (identity Hessian): a primal active set in closed form, the QP only
+        # if it does not settle
+        carried = self.carried(z_basis)
+        z, binding, settled = box_projection(
+            np.ascontiguousarray(carried.matrix), carried.low, carried.high, gradient,
+            self.solver.tolerance, 4 * (carried.matrix.shape[0] + nz) + 16)
+        if settled:
+            self.x = x + z_basis @ z
+            self.solver._memory[slot] = _SlotMemory(self.x, np.zeros(0), carried.ids[binding])
+            return
+        logger.debug("hqp: the minimum-norm active set did not settle; solving its QP")
         outcome = self.working_set_qp(slot, z_basis, np.eye(nz), gradient, np.zeros((0, nz)),
                                       np.zeros(0), np.zeros(0), -gradient,
                                       "the minimum-norm level", semidefinite=False)
