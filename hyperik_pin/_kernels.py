@@ -732,81 +732,130 @@ def complement_basis(row_basis: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def box_projection(matrix: np.ndarray, low: np.ndarray, high: np.ndarray, g: np.ndarray,
-                   tolerance: float, max_iterations: int
-                   ) -> tuple[np.ndarray, np.ndarray, bool]:
-    r"""``min ||z + g||² s.t. low <= matrix z <= high`` by a primal active set from z = 0.
+def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Minimum-norm least-squares solution of ``a x = b`` (rank by the relative tolerance
+    of the truncated inverse)."""
+    m, n = a.shape
+    x = np.zeros(n)
+    if m == 0 or n == 0:
+        return x
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
+    for k in range(s.shape[0]):
+        if s[k] <= tiny:
+            break
+        coeff = 0.0
+        for i in range(m):
+            coeff += u[i, k] * b[i]
+        coeff /= s[k]
+        for j in range(n):
+            x[j] += coeff * vt[k, j]
+    return x
 
-    The minimum-norm level of ``hqp`` in ``z`` (``Z`` orthonormal: :math:`\|x + Zz\|^2 =
-    \|z + g\|^2 + c` with :math:`g = Z^T x`). ``low <= 0 <= high`` (the carried rows are
-    relaxed to contain 0), so z = 0 is feasible. Each iteration takes the step to the
-    minimiser on the working set's rows (projected gradient, QR of the rows) and stops at
-    the first row it would cross, which joins the set; at a minimiser of the set, the row
-    with the most negative multiplier leaves it, and with none the point is optimal (KKT).
-    A blocking row has a non-zero rate along a step its set does not change, so the
-    working set stays linearly independent.
+
+@njit(cache=True)
+def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
+                             low: np.ndarray, high: np.ndarray, y0: np.ndarray,
+                             tolerance: float, max_iterations: int, identity: bool
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    r"""``min ||G y - r||² s.t. low <= M y <= high`` by a primal active set from ``y0``.
+
+    A level of ``hqp`` in closed form (``HierarchicalQPSolver``): the tip level's
+    :math:`\|A(x + Zz) - b\|^2` with its slacks, or the minimum-norm level's
+    :math:`\|x + Zz\|^2` (``G = I``). ``y0`` must keep every row. Each iteration takes the
+    minimum-norm step to the minimiser on the working set's rows,
+    :math:`p = (G P_W)^+ (r - G y)` with :math:`P_W` the projector onto their null space
+    (zero curvature directions get no step: ``G`` may be rank-deficient), and stops at the
+    first row it would cross, which joins the set; at a minimiser of the set the row with
+    the most negative multiplier leaves it, and with none the point is optimal (the KKT
+    conditions of a convex QP). A blocking row has a non-zero rate along a step its set
+    leaves unchanged, so the working set stays linearly independent.
 
     Args:
-        matrix: Rows (k, m); low, high: their bounds (k,), ``±inf`` allowed.
-        g: (m,). tolerance: how far a row may miss its bound, and the multiplier and step
-            size counted as zero. max_iterations: cap, after which ``ok`` is False.
+        g, r: (q, m), (q,). matrix, low, high: rows (k, m) and their bounds (k,), ``±inf``
+            allowed. y0: (m,). tolerance: how far a row may miss its bound, and the
+            multiplier counted as zero. max_iterations: cap, after which ``ok`` is False.
+            identity: ``G`` is the identity (the step is then ``P_W e``, no SVD).
 
     Returns:
-        (z (m,), binding rows (k,), ok): ``ok`` only for a point that keeps every row to
-        ``tolerance`` and meets the optimality conditions.
+        (y (m,), binding rows (k,), multipliers (k,) in the sign convention of the QP
+        backends (> 0 at ``high``, < 0 at ``low``, 0 for free rows), iterations, ok): ``ok``
+        only for a point that keeps every row to ``tolerance`` and meets the optimality
+        conditions.
     """
     k, m = matrix.shape
-    z = np.zeros(m)
+    q_rows = g.shape[0]
+    y = y0.copy()
     side = np.zeros(k, dtype=np.int64)  # +1: held at low, -1: held at high, 0: free
     order = np.empty(k, dtype=np.int64)  # working set, in the order rows joined it
     size = 0
     scale = 1.0
+    for i in range(q_rows):
+        scale = max(scale, abs(r[i]))
     for c in range(m):
-        scale = max(scale, abs(g[c]))
-    for _ in range(max_iterations):
-        y = np.empty(m)  # gradient z + g
-        for c in range(m):
-            y[c] = z[c] + g[c]
-        nu = np.zeros(size)
-        p = np.empty(m)
-        if size == 0:
-            for c in range(m):
-                p[c] = -y[c]
-        else:
+        scale = max(scale, abs(y0[c]))
+    duals = np.zeros(k)
+    for iteration in range(max_iterations):
+        e = np.empty(q_rows)  # r - G y
+        for i in range(q_rows):
+            e[i] = r[i] - _dot(g[i], y)
+        q = np.zeros((m, 0))
+        rr = np.zeros((0, 0))
+        if size:
             rows_t = np.empty((m, size))
             for j in range(size):
                 for c in range(m):
                     rows_t[c, j] = matrix[order[j], c]
-            q, r = np.linalg.qr(rows_t)  # rows^T = q r, (m, size), (size, size)
-            qty = np.zeros(size)
+            q, rr = np.linalg.qr(rows_t)  # rows^T = q rr, (m, size), (size, size)
+        if identity:  # p = P_W e = e - q q^T e
+            p = e.copy()
             for j in range(size):
+                coeff = 0.0
                 for c in range(m):
-                    qty[j] += q[c, j] * y[c]
-            for c in range(m):
-                proj = 0.0
+                    coeff += q[c, j] * e[c]
+                for c in range(m):
+                    p[c] -= coeff * q[c, j]
+        else:
+            gp = np.empty((q_rows, m))  # G P_W = G - (G q) q^T
+            for i in range(q_rows):
+                for c in range(m):
+                    gp[i, c] = g[i, c]
                 for j in range(size):
-                    proj += q[c, j] * qty[j]
-                p[c] = proj - y[c]  # -(I - Q Q^T) y
-            for j in range(size - 1, -1, -1):  # nu = r^-1 q^T y (back substitution)
-                acc = qty[j]
-                for i in range(j + 1, size):
-                    acc -= r[j, i] * nu[i]
-                nu[j] = acc / r[j, j] if r[j, j] != 0.0 else 0.0
+                    coeff = 0.0
+                    for c in range(m):
+                        coeff += g[i, c] * q[c, j]
+                    for c in range(m):
+                        gp[i, c] -= coeff * q[c, j]
+            p = _min_norm_solve(gp, e)
         step = 0.0
         for c in range(m):
             step = max(step, abs(p[c]))
-        if step <= 1e-13 * scale:
-            worst, worst_j = -tolerance, -1  # lambda_i = side_i nu_i >= 0 at a minimiser
+        if step <= 1e-12 * scale:
+            grad = np.zeros(m)  # G^T (G y - r) = sum nu_j M_j^T on the working set
+            for i in range(q_rows):
+                for c in range(m):
+                    grad[c] -= g[i, c] * e[i]
+            nu = np.zeros(size)
+            for j in range(size - 1, -1, -1):  # nu = rr^-1 q^T grad
+                acc = 0.0
+                for c in range(m):
+                    acc += q[c, j] * grad[c]
+                for i in range(j + 1, size):
+                    acc -= rr[j, i] * nu[i]
+                nu[j] = acc / rr[j, j] if rr[j, j] != 0.0 else 0.0
+            worst, worst_j = -tolerance, -1  # lambda = side nu >= 0 at a minimiser
             for j in range(size):
                 lam = side[order[j]] * nu[j]
                 if lam < worst:
                     worst, worst_j = lam, j
             if worst_j < 0:
                 for i in range(k):  # the point must keep every row
-                    value = _dot(matrix[i], z)
+                    value = _dot(matrix[i], y)
                     if value < low[i] - tolerance or value > high[i] + tolerance:
-                        return z, side != 0, False
-                return z, side != 0, True
+                        return y, side != 0, duals, iteration + 1, False
+                for j in range(size):
+                    duals[order[j]] = -nu[j]
+                return y, side != 0, duals, iteration + 1, True
             side[order[worst_j]] = 0
             for j in range(worst_j, size - 1):
                 order[j] = order[j + 1]
@@ -818,20 +867,20 @@ def box_projection(matrix: np.ndarray, low: np.ndarray, high: np.ndarray, g: np.
                 continue
             rate = _dot(matrix[i], p)
             if rate > 1e-15 and high[i] < math.inf:
-                reach = (high[i] - _dot(matrix[i], z)) / rate
+                reach = (high[i] - _dot(matrix[i], y)) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, -1
             elif rate < -1e-15 and low[i] > -math.inf:
-                reach = (low[i] - _dot(matrix[i], z)) / rate
+                reach = (low[i] - _dot(matrix[i], y)) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, 1
         alpha = max(alpha, 0.0)
         for c in range(m):
-            z[c] += alpha * p[c]
+            y[c] += alpha * p[c]
         if block >= 0:
             if size == m:  # no room for another independent row: give up
-                return z, side != 0, False
+                return y, side != 0, duals, iteration + 1, False
             side[block] = block_side
             order[size] = block
             size += 1
-    return z, side != 0, False
+    return y, side != 0, duals, max_iterations, False

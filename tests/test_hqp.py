@@ -245,13 +245,16 @@ def assert_lexicographic(problem: StackProblem, solver: HierarchicalQPSolver,
 LEXICOGRAPHIC_SEEDS = range(40)
 
 
+@pytest.mark.parametrize("active_set", [True, False])
 @pytest.mark.parametrize("parallel", [True, False])
 @pytest.mark.parametrize("seed", LEXICOGRAPHIC_SEEDS)
-def test_lexicographic_optimum_matches_daqp_reference(seed: int, parallel: bool) -> None:
-    """proxsuite under test; reference by daqp (proxqp only where daqp reports failure)."""
+def test_lexicographic_optimum_matches_daqp_reference(seed: int, parallel: bool,
+                                                      active_set: bool) -> None:
+    """The compiled active set (proxsuite where it does not settle), and proxsuite alone,
+    under test; reference by daqp (proxqp only where daqp reports failure)."""
     n = 5 + seed % 36
-    assert_lexicographic(random_stack(seed, n, parallel=parallel), HierarchicalQPSolver(),
-                         ("daqp", "proxqp"))
+    assert_lexicographic(random_stack(seed, n, parallel=parallel),
+                         HierarchicalQPSolver(active_set=active_set), ("daqp", "proxqp"))
 
 
 @pytest.mark.parametrize("backends", [("daqp", "proxqp"), ("proxqp", "daqp")])
@@ -270,7 +273,8 @@ def test_daqp_backend_matches_proxqp_reference(seed: int, parallel: bool) -> Non
     """daqp under test; reference by ProxQP (daqp only where ProxQP stalls)."""
     n = 5 + seed % 36
     assert_lexicographic(random_stack(seed, n, parallel=parallel),
-                         HierarchicalQPSolver(backend="daqp"), ("proxqp", "daqp"))
+                         HierarchicalQPSolver(backend="daqp", active_set=False),
+                         ("proxqp", "daqp"))
 
 
 def test_random_stacks_exercise_conflicts() -> None:
@@ -432,24 +436,29 @@ def drifting_problem(t: float, base: dict[str, FloatArray]) -> StackProblem:
 
 
 def test_long_drifting_loop_warm_start_matches_cold() -> None:
+    """ProxQP warm-started over a long drifting loop (the backend alone, active set off)
+    agrees with cold solves, and the active set agrees with both."""
     rng = np.random.default_rng(7)
     n = 13
     base = {"C": rng.standard_normal((3, n)), "dC": rng.standard_normal((3, n)),
             "A": rng.standard_normal((2, n)), "dA": rng.standard_normal((2, n)),
             "b": 4.0 * rng.standard_normal(2), "bound": rng.uniform(0.3, 0.6, n)}
-    warm = HierarchicalQPSolver()
+    warm = HierarchicalQPSolver(active_set=False)
+    closed = HierarchicalQPSolver()
     for tick in range(2000):
         problem = drifting_problem(0.01 * tick, base)
         solution = warm.solve(problem)
         statuses = {r.name: r.status for r in solution.levels}
         assert statuses["obstacles"] == "ok", (tick, solution.level("obstacles"))
         assert statuses["pose"] in ("ok", "degraded"), (tick, solution.level("pose"))
-        if tick % 100 == 0:
-            cold = HierarchicalQPSolver().solve(problem)
-            np.testing.assert_allclose(solution.qdot, cold.qdot, atol=1e-6, rtol=0)
-            for a, b in zip(solution.levels, cold.levels, strict=True):
-                assert a.status == b.status
-                assert a.residual == pytest.approx(b.residual, abs=1e-7)
+        if tick % 20 == 0:
+            cold = HierarchicalQPSolver(active_set=False).solve(problem)
+            for other in (cold, closed.solve(problem)):
+                np.testing.assert_allclose(solution.qdot, other.qdot, atol=1e-6, rtol=0)
+                for a, b in zip(solution.levels, other.levels, strict=True):
+                    assert a.status == b.status
+                    assert a.residual == pytest.approx(b.residual, abs=1e-7)
+    assert closed.backend.statistics.solves == 0  # the active set settled on every level
     stats = warm.backend.statistics
     assert stats.solves >= 2000  # the QPs did run (the obstacles need motion every tick)
     assert stats.warm_starts > 0.9 * stats.solves  # the workspaces were reused
@@ -503,17 +512,18 @@ def test_backend_exception_becomes_failed_level(monkeypatch: pytest.MonkeyPatch)
         raise RuntimeError("boom")
 
     monkeypatch.setattr(qpsolvers, "solve_problem", broken)
-    solver = HierarchicalQPSolver(backend="daqp")
+    solver = HierarchicalQPSolver(backend="daqp", active_set=False)  # the backend's failure
     solution = solver.solve(_problem_needing_a_qp())
     assert solution.level("first").status == "ok"
     assert solution.level("second").status == "failed"
     assert solution.qdot[0] == pytest.approx(0.5)  # the level above is kept
     with pytest.raises(SolverError, match="boom"):
-        HierarchicalQPSolver(backend="daqp", strict=True).solve(_problem_needing_a_qp())
+        HierarchicalQPSolver(backend="daqp", strict=True,
+                             active_set=False).solve(_problem_needing_a_qp())
 
 
 def test_proxsuite_failure_becomes_failed_level(monkeypatch: pytest.MonkeyPatch) -> None:
-    solver = HierarchicalQPSolver()
+    solver = HierarchicalQPSolver(active_set=False)
 
     def failing(*args: object, **kwargs: object) -> QPResult:
         return QPResult(np.zeros(0), False, 3, "forced failure")
@@ -573,7 +583,7 @@ def test_minimum_norm_active_set_matches_a_qp(seed: int) -> None:
     """The compiled active set of the minimum-norm level against daqp on the same
     projection, ``min ||z + g||² s.t. low <= M z <= high`` with 0 feasible: random rows,
     one- and two-sided, with dependent rows, ties at zero and rows that bind."""
-    from hyperik_pin._kernels import box_projection
+    from hyperik_pin._kernels import least_squares_active_set
 
     rng = np.random.default_rng(4200 + seed)
     settled = 0
@@ -588,7 +598,8 @@ def test_minimum_norm_active_set_matches_a_qp(seed: int) -> None:
         low[rng.uniform(size=k) < 0.2] = -np.inf
         high[rng.uniform(size=k) < 0.2] = np.inf
         g = rng.normal(scale=2.0, size=m)
-        z, binding, ok = box_projection(matrix, low, high, g, 1e-9, 4 * (k + m) + 16)
+        z, binding, duals, _, ok = least_squares_active_set(
+            np.eye(m), -g, matrix, low, high, np.zeros(m), 1e-9, 4 * (k + m) + 16, True)
         finite_l, finite_h = np.isfinite(low), np.isfinite(high)
         rows = np.vstack((matrix[finite_h], -matrix[finite_l]))
         bounds = np.concatenate((high[finite_h], -low[finite_l]))
@@ -603,3 +614,48 @@ def test_minimum_norm_active_set_matches_a_qp(seed: int) -> None:
         assert (values >= low - 1e-9).all() and (values <= high + 1e-9).all()
         assert not binding[(values > low + 1e-7) & (values < high - 1e-7)].any()
     assert settled >= 55  # it settles on almost every draw (the QP handles the rest)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_least_squares_active_set_meets_kkt_and_matches_a_qp(seed: int) -> None:
+    """The compiled active set on a rank-deficient least squares (a tip level: few rows,
+    many joints) under two-sided rows from a feasible start: its multipliers meet the KKT
+    conditions, and ProxQP finds no lower objective (G y, unique, agrees to its accuracy)."""
+    from hyperik_pin._kernels import least_squares_active_set
+
+    rng = np.random.default_rng(5200 + seed)
+    settled = compared = 0
+    for _ in range(40):
+        m = int(rng.integers(3, 14))
+        q_rows = int(rng.integers(1, 4))
+        g = rng.normal(size=(q_rows, m))  # rank <= q_rows < m: flat directions
+        r = rng.normal(scale=3.0, size=q_rows)
+        k = int(rng.integers(1, 2 * m))
+        matrix = rng.normal(size=(k, m))
+        low = -rng.uniform(0.0, 0.5, k)
+        high = rng.uniform(0.0, 0.5, k)
+        low[rng.uniform(size=k) < 0.2] = -np.inf
+        y, binding, duals, _, ok = least_squares_active_set(
+            g, r, matrix, low, high, np.zeros(m), 1e-9, 4 * (k + m) + 16, False)
+        if not ok:
+            continue
+        settled += 1
+        values = matrix @ y
+        assert (values >= low - 1e-9).all() and (values <= high + 1e-9).all()
+        np.testing.assert_allclose(g.T @ (g @ y - r) + matrix.T @ duals, 0.0, atol=1e-8)
+        assert (duals[values < high - 1e-7] <= 1e-9).all()  # > 0 only at the upper bound
+        assert (duals[values > low + 1e-7] >= -1e-9).all()  # < 0 only at the lower bound
+        assert not duals[~binding].any()
+        finite_l = np.isfinite(low)
+        want = qpsolvers.solve_qp(g.T @ g, -g.T @ r, np.vstack((matrix, -matrix[finite_l])),
+                                  np.concatenate((high, -low[finite_l])), solver="proxqp",
+                                  eps_abs=1e-9, max_iter=100_000)
+        if want is None:  # ProxQP gives up on some semidefinite draws; KKT is checked
+            continue
+        compared += 1
+        # KKT at a feasible point is optimality for a convex QP; the reference agrees,
+        # to its accuracy on a semidefinite problem, and finds nothing better
+        ours, theirs = np.sum((g @ y - r) ** 2), np.sum((g @ want - r) ** 2)
+        assert ours <= theirs + 1e-7 * max(1.0, theirs)  # its constraints hold to ~1e-9
+        np.testing.assert_allclose(g @ y, g @ want, rtol=0, atol=1e-3)
+    assert settled >= 36 and compared >= 30

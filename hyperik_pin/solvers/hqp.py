@@ -96,7 +96,7 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import box_projection, complement_basis
+from .._kernels import complement_basis, least_squares_active_set
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -205,6 +205,9 @@ class HierarchicalQPSolver(Solver):
             arguments forwarded to the qpsolvers backend.
         strict: Raise :class:`~hyperik_pin.exceptions.SolverError` when a level's QP fails
             instead of reporting the level ``failed``.
+        active_set: Try each level's QP first with the compiled primal active set (exact,
+            from a feasible start); the backend solves the levels where it does not settle.
+            ``False``: the backend solves every QP.
 
     Raises:
         UnknownBackendError: No backend of that name.
@@ -218,7 +221,8 @@ class HierarchicalQPSolver(Solver):
                  tolerance: float = 1e-9, *, qp_tolerance: float | None = None,
                  rank_tolerance: float = 1e-10, active_tolerance: float = 1e-7,
                  dual_tolerance: float = 1e-7,
-                 backend_options: Mapping[str, Any] | None = None, strict: bool = False) -> None:
+                 backend_options: Mapping[str, Any] | None = None, strict: bool = False,
+                 active_set: bool = True) -> None:
         for label, value in (("tolerance", tolerance), ("rank_tolerance", rank_tolerance),
                              ("active_tolerance", active_tolerance),
                              ("dual_tolerance", dual_tolerance)):
@@ -238,6 +242,7 @@ class HierarchicalQPSolver(Solver):
         self.active_tolerance = float(active_tolerance)
         self.dual_tolerance = float(dual_tolerance)
         self.strict = strict
+        self.use_active_set = bool(active_set)
         self.backend: QPBackend = make_backend(backend, eps_abs=self.qp_tolerance,
                                                regularization=self.regularization,
                                                options=backend_options)
@@ -537,6 +542,33 @@ class _Cascade:
             working |= missing
             guess = y
 
+    def active_set(self, z_basis: FloatArray, g: FloatArray, r: FloatArray,
+                   own_matrix: FloatArray, own_low: FloatArray, own_high: FloatArray,
+                   start: FloatArray, *, identity: bool = False) -> _QPOutcome | None:
+        """The level's QP ``min ||G y - r||²`` under the carried rows and its own, by the
+        compiled primal active set (:func:`hyperik_pin._kernels.least_squares_active_set`)
+        from ``start`` (which keeps every row); ``None`` when it does not settle (or is
+        switched off), and the QP solves the level instead."""
+        if not self.solver.use_active_set:
+            return None
+        carried = self.carried(z_basis)
+        nz, nvar = z_basis.shape[1], g.shape[1]
+        k, p = carried.matrix.shape[0], own_matrix.shape[0]
+        rows = np.zeros((k + p, nvar))
+        rows[:k, :nz] = carried.matrix
+        rows[k:] = own_matrix
+        y, _, duals, iterations, settled = least_squares_active_set(
+            np.ascontiguousarray(g, dtype=np.float64), np.ascontiguousarray(r, dtype=np.float64),
+            rows, np.concatenate((carried.low, own_low)),
+            np.concatenate((carried.high, own_high)), start, self.solver.tolerance,
+            4 * (k + p + nvar) + 16, identity)
+        if not settled:
+            logger.debug("hqp: the active set did not settle in %d iterations; solving the QP",
+                         iterations)
+            return None
+        return _QPOutcome(y, int(iterations), carried, duals[:k], duals[k:],
+                          carried.matrix @ y[:nz])
+
     def _frozen_rows(self, outcome: _QPOutcome, own_rows: FloatArray,
                      own_values: FloatArray, own_low: FloatArray,
                      own_high: FloatArray) -> FloatArray:
@@ -644,9 +676,16 @@ class _Cascade:
         own_matrix[:, nz:] = np.eye(p)
         values = c @ x
         own_low, own_high = lo - values, up - values
-        outcome = self.working_set_qp(slot, z_basis, hessian, gradient, own_matrix, own_low,
-                                      own_high, z_basis.T @ step, f"level {slot}",
-                                      semidefinite=True)
+        g = np.zeros((a.shape[0] + p, nvar))  # the objective as ||G y - r||^2
+        g[:a.shape[0], :nz] = az if a.shape[0] else 0.0
+        g[a.shape[0]:, nz:] = np.eye(p)
+        r = np.concatenate((b - a @ x, np.zeros(p)))
+        start = np.concatenate((np.zeros(nz), np.clip(0.0, own_low, own_high)))
+        outcome = self.active_set(z_basis, g, r, own_matrix, own_low, own_high, start)
+        if outcome is None:
+            outcome = self.working_set_qp(slot, z_basis, hessian, gradient, own_matrix, own_low,
+                                          own_high, z_basis.T @ step, f"level {slot}",
+                                          semidefinite=True)
         if outcome is None:
             self._remember(slot, x, np.zeros(p))
             return x, np.zeros(p), 0, True, no_rows
@@ -671,20 +710,13 @@ class _Cascade:
         if nz == 0:
             return
         gradient = z_basis.T @ x
-        # A projection (identity Hessian): a primal active set in closed form, the QP only
-        # if it does not settle
-        carried = self.carried(z_basis)
-        z, binding, settled = box_projection(
-            np.ascontiguousarray(carried.matrix), carried.low, carried.high, gradient,
-            self.solver.tolerance, 4 * (carried.matrix.shape[0] + nz) + 16)
-        if settled:
-            self.x = x + z_basis @ z
-            self.solver._memory[slot] = _SlotMemory(self.x, np.zeros(0), carried.ids[binding])
-            return
-        logger.debug("hqp: the minimum-norm active set did not settle; solving its QP")
-        outcome = self.working_set_qp(slot, z_basis, np.eye(nz), gradient, np.zeros((0, nz)),
-                                      np.zeros(0), np.zeros(0), -gradient,
-                                      "the minimum-norm level", semidefinite=False)
+        outcome = self.active_set(z_basis, np.eye(nz), -gradient, np.zeros((0, nz)),
+                                  np.zeros(0), np.zeros(0), np.zeros(nz), identity=True)
+        if outcome is None:
+            outcome = self.working_set_qp(slot, z_basis, np.eye(nz), gradient,
+                                          np.zeros((0, nz)), np.zeros(0), np.zeros(0),
+                                          -gradient, "the minimum-norm level",
+                                          semidefinite=False)
         if outcome is not None:
             self.x = x + z_basis @ outcome.y
         self._remember(slot, self.x, np.zeros(0), outcome)
