@@ -884,3 +884,54 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
             order[size] = block
             size += 1
     return y, side != 0, duals, max_iterations, False
+
+
+@njit(cache=True)
+def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_b: np.ndarray,
+                 upper_b: np.ndarray, kept_matrix: np.ndarray, kept_lower: np.ndarray,
+                 kept_upper: np.ndarray, kept_scale: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rows ``hqp`` carries into a level, in ``z`` (``q = x + Z z``), relaxed to contain
+    0 (``_Cascade.carried``): the bounded joints' rows of ``Z`` (a bound's row is a row of
+    the identity) and the kept rows times ``Z``, without the rows that vanish in ``z``
+    (norm <= 1e-12 times ``kept_scale``, 1 for a joint).
+
+    Returns:
+        (matrix (k, nz), low (k,), high (k,), ids (k,)): ids are the joint for a bound and
+        ``n + j`` for kept row ``j``.
+    """
+    n, nz = z_basis.shape
+    nb, nk = bounded.shape[0], kept_matrix.shape[0]
+    matrix = np.empty((nb + nk, nz))
+    low = np.empty(nb + nk)
+    high = np.empty(nb + nk)
+    ids = np.empty(nb + nk, dtype=np.int64)
+    k = 0
+    for j in range(nb):
+        joint = bounded[j]
+        norm = 0.0
+        for c in range(nz):
+            matrix[k, c] = z_basis[joint, c]
+            norm += z_basis[joint, c] * z_basis[joint, c]
+        if math.sqrt(norm) <= 1e-12:
+            continue
+        low[k] = min(lower_b[j] - x[joint], 0.0)
+        high[k] = max(upper_b[j] - x[joint], 0.0)
+        ids[k] = joint
+        k += 1
+    for j in range(nk):
+        value = _dot(kept_matrix[j], x)
+        norm = 0.0
+        for c in range(nz):
+            acc = 0.0
+            for i in range(n):
+                acc += kept_matrix[j, i] * z_basis[i, c]
+            matrix[k, c] = acc
+            norm += acc * acc
+        if math.sqrt(norm) <= 1e-12 * kept_scale[j]:
+            continue
+        low[k] = min(kept_lower[j] - value, 0.0)
+        high[k] = max(kept_upper[j] - value, 0.0)
+        ids[k] = n + j
+        k += 1
+    return matrix[:k], low[:k], high[:k], ids[:k]

@@ -659,3 +659,42 @@ def test_least_squares_active_set_meets_kkt_and_matches_a_qp(seed: int) -> None:
         assert ours <= theirs + 1e-7 * max(1.0, theirs)  # its constraints hold to ~1e-9
         np.testing.assert_allclose(g @ y, g @ want, rtol=0, atol=1e-3)
     assert settled >= 36 and compared >= 30
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_carried_rows_equal_the_numpy_formula(seed: int) -> None:
+    """The compiled carried rows against the formula written out: bounded joints' rows of
+    Z and kept rows times Z, relaxed to contain 0, without rows that vanish in z (a joint
+    fixed by the eliminated rows, a kept row in their span)."""
+    rng = np.random.default_rng(6100 + seed)
+    n = 9
+    lower = -rng.uniform(0.1, 1.0, n)
+    upper = rng.uniform(0.1, 1.0, n)
+    lower[1], upper[4] = -np.inf, np.inf
+    lower[6], upper[6] = -np.inf, np.inf  # an unbounded joint
+    cascade = hqp_module._Cascade(HierarchicalQPSolver(), lower, upper)
+    cascade.x = rng.normal(scale=0.8, size=n)
+    fixed = np.zeros((1, n))
+    fixed[0, 2] = 1.0  # joint 3 fixed: its row vanishes in z
+    cascade.eliminate(np.vstack((fixed, rng.normal(size=(2, n)))))
+    kept = rng.normal(size=(4, n))
+    kept[1] = 3.0 * cascade.row_basis[1]  # in the eliminated span: vanishes
+    cascade.kept_matrix = kept
+    cascade.kept_lower = -rng.uniform(0.0, 1.0, 4)
+    cascade.kept_upper = rng.uniform(0.0, 1.0, 4)
+    z = cascade.null_basis
+    carried = cascade.carried(z)
+    rows = np.vstack((z[cascade.bounded], kept @ z))
+    values = np.concatenate((cascade.x[cascade.bounded], kept @ cascade.x))
+    ids = np.concatenate((cascade.bounded, n + np.arange(4)))
+    scale = np.concatenate((np.ones(cascade.bounded.size),
+                            np.maximum(np.linalg.norm(kept, axis=1), 1.0)))
+    low = np.minimum(np.concatenate((lower[cascade.bounded], cascade.kept_lower)) - values, 0.0)
+    high = np.maximum(np.concatenate((upper[cascade.bounded], cascade.kept_upper)) - values, 0.0)
+    alive = np.linalg.norm(rows, axis=1) > 1e-12 * scale
+    assert not alive.all()  # the vanishing rows are there, and dropped
+    np.testing.assert_array_equal(carried.ids, ids[alive])
+    assert 2 not in carried.ids and n + 1 not in carried.ids
+    np.testing.assert_allclose(carried.matrix, rows[alive], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(carried.low, low[alive], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(carried.high, high[alive], rtol=0, atol=1e-14)

@@ -96,7 +96,7 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import complement_basis, least_squares_active_set
+from .._kernels import carried_rows, complement_basis, least_squares_active_set
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -389,6 +389,7 @@ class _Cascade:
         self.kept_matrix = np.zeros((0, n))  # C_j of the levels above, stacked
         self.kept_lower = np.zeros(0)  # l_j - v_j
         self.kept_upper = np.zeros(0)  # u_j + v_j
+        self._kept_scale: FloatArray | None = None  # max(1, |C_j|), for vanishing rows
 
     # ------------------------------------------------------------ utilities
 
@@ -426,28 +427,16 @@ class _Cascade:
         """Bounds and kept inequalities in ``z`` (``q = x + Z z``), relaxed to contain 0.
 
         Rows that vanish in ``z`` (a joint or row fixed by the eliminated equalities) hold
-        for every ``z`` and are left out. A joint bound's row is a row of the identity, so
-        its row in ``z`` is a row of ``Z`` and its value a component of ``x``.
+        for every ``z`` and are left out. A joint bound's row is a row of ``Z`` and its
+        value a component of ``x`` (one compiled pass,
+        :func:`hyperik_pin._kernels.carried_rows`).
         """
-        x = self.x
-        bounded = self.bounded
-        kept = self.kept_matrix.shape[0]
-        matrix = z_basis[bounded]  # (k, nz)
-        values = x[bounded]
-        ids = bounded
-        scale: FloatArray | float = 1.0
-        if kept:
-            km = self.kept_matrix
-            matrix = np.vstack((matrix, km @ z_basis))
-            values = np.concatenate((values, km @ x))
-            ids = np.concatenate((bounded, self.n + np.arange(kept)))
-            scale = np.concatenate((np.ones(bounded.shape[0]),
-                                    np.maximum(np.linalg.norm(km, axis=1), 1.0)))
-        low = np.minimum(np.concatenate((self.lower_b, self.kept_lower)) - values, 0.0)
-        high = np.maximum(np.concatenate((self.upper_b, self.kept_upper)) - values, 0.0)
-        alive = np.linalg.norm(matrix, axis=1) > 1e-12 * scale
-        if not alive.all():
-            return _Carried(matrix[alive], low[alive], high[alive], ids[alive])
+        if self._kept_scale is None:
+            self._kept_scale = np.maximum(np.linalg.norm(self.kept_matrix, axis=1), 1.0)
+        matrix, low, high, ids = carried_rows(
+            np.ascontiguousarray(z_basis), self.x, self.bounded, self.lower_b, self.upper_b,
+            np.ascontiguousarray(self.kept_matrix), self.kept_lower, self.kept_upper,
+            self._kept_scale)
         return _Carried(matrix, low, high, ids)
 
     def rows_of(self, ids: IntArray) -> FloatArray:
@@ -644,6 +633,7 @@ class _Cascade:
                 c, lo, up, violation = c[keep], lo[keep], up[keep], violation[keep]
             if c.shape[0]:
                 self.kept_matrix = np.vstack((self.kept_matrix, c))
+                self._kept_scale = None
                 self.kept_lower = np.concatenate((self.kept_lower, lo - violation))
                 self.kept_upper = np.concatenate((self.kept_upper, up + violation))
         self.eliminate(frozen)
