@@ -568,16 +568,101 @@ def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndar
     m, n = points.shape[0], joint_jacobian.shape[1]
     out = np.zeros((m, n))
     for r in range(m):
-        px, py, pz = points[r, 0], points[r, 1], points[r, 2]
-        dx, dy, dz = directions[r, 0], directions[r, 1], directions[r, 2]
-        cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx  # p x d
-        link = links[r]
-        for j in range(n):
-            if support[link, j]:
-                out[r, j] = (dx * joint_jacobian[0, j] + dy * joint_jacobian[1, j]
-                             + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
-                             + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
+        _reduced_row(out[r], points[r], directions[r], links[r], joint_jacobian, support)
     return out
+
+
+@njit(cache=True, inline="always")
+def _reduced_row(out: np.ndarray, point: np.ndarray, direction: np.ndarray, link: int,
+                 joint_jacobian: np.ndarray, support: np.ndarray) -> None:
+    """One row of :func:`reduced_jacobians` into ``out`` (n,), which is zero."""
+    px, py, pz = point[0], point[1], point[2]
+    dx, dy, dz = direction[0], direction[1], direction[2]
+    cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx  # p x d
+    for j in range(joint_jacobian.shape[1]):
+        if support[link, j]:
+            out[j] = (dx * joint_jacobian[0, j] + dy * joint_jacobian[1, j]
+                      + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
+                      + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
+
+
+@njit(cache=True)
+def recursive_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
+                   pair_points: np.ndarray, pair_normals: np.ndarray, pair_clearance: np.ndarray,
+                   clearance: np.ndarray, critical_link: np.ndarray, link_point: np.ndarray,
+                   normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
+                   critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
+                   obstacle_gain: float, damper_gain: float, guard: bool,
+                   tip_jacobian: np.ndarray, axes: np.ndarray, tip: np.ndarray,
+                   target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float
+                   ):  # type: ignore[no-untyped-def]
+    r"""The two levels of the recursive solvers' default stack, stacked as
+    :func:`solve_recursive` reads them (``Controller.step``'s compiled path; the same rows
+    as :meth:`hyperik_pin.Controller.build_problem` with the default tasks).
+
+    - Near pairs (``near_obs``, ``near_links``, row-major): their clearance and reduced
+      Jacobian :math:`n^T J_p` (3.8) from the pair tables.
+    - Obstacles, equalities: each obstacle within d_i, in order, its critical pair's
+      :math:`J_{d0}`, escape velocity :math:`k_{obs}(d_i - d)` and activation (3.12).
+      Inequalities (``guard``): each near pair's velocity damper
+      :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)`.
+    - Tip: rows ``axes`` of the tip Jacobian, target :math:`\dot x_d + K (x_d - x)`.
+
+    Returns:
+        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near clearance (m,), near
+        J_d (m, n), activation of every obstacle (O,)).
+    """
+    n = joint_jacobian.shape[1]
+    n_obs = clearance.shape[0]
+    m = near_obs.shape[0]
+    near_clear = np.empty(m)
+    near_j = np.zeros((m, n))
+    for r in range(m):
+        k, link = near_obs[r], near_links[r]
+        near_clear[r] = pair_clearance[k, link]
+        row = point_index[k, link]
+        if row < 0:
+            raise ValueError("a near pair has no critical points")
+        _reduced_row(near_j[r], pair_points[row], pair_normals[row], link, joint_jacobian,
+                     support)
+    alpha = np.empty(n_obs)
+    active = 0
+    for k in range(n_obs):  # eq. 3.12, as activation.cosine_activation
+        width = max(influence[k] - critical[k], 1e-12)
+        s = min(max((clearance[k] - critical[k]) / width, 0.0), 1.0)
+        alpha[k] = 0.5 * (1.0 + math.cos(math.pi * s))
+        active += clearance[k] < influence[k]
+    k_pose = axes.shape[0]
+    rows = active + k_pose
+    eq_a = np.zeros((rows, n))
+    eq_b = np.empty(rows)
+    eq_w = np.empty(rows)
+    r = 0
+    for k in range(n_obs):
+        if clearance[k] < influence[k]:
+            _reduced_row(eq_a[r], link_point[k], normal[k], critical_link[k], joint_jacobian,
+                         support)
+            eq_b[r] = obstacle_gain * (influence[k] - clearance[k])
+            eq_w[r] = alpha[k]
+            r += 1
+    for i in range(k_pose):
+        axis = axes[i]
+        for j in range(n):
+            eq_a[r, j] = tip_jacobian[axis, j]
+        eq_b[r] = target_velocity[axis] + pose_gain * (target_position[axis] - tip[axis])
+        eq_w[r] = 1.0
+        r += 1
+    eq_off = np.array([0, active, rows], dtype=np.int64)
+    p = m if guard else 0
+    in_c = np.empty((p, n))
+    in_lo = np.empty(p)
+    in_hi = np.full(p, np.inf)
+    for r in range(p):
+        k = near_obs[r]
+        in_c[r] = near_j[r]
+        in_lo[r] = -damper_gain * (near_clear[r] - safety[k]) / (influence[k] - safety[k])
+    in_off = np.array([0, p, p], dtype=np.int64)
+    return eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j, alpha
 
 
 @njit(cache=True)

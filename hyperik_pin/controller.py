@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import any_below_floor
+from ._kernels import any_below_floor, recursive_rows
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -220,6 +220,36 @@ class Controller:
         self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
         self._landed: tuple[FloatArray, ObstacleState] | None = None
+        #: :meth:`step` may form its rows in one compiled call (see :attr:`compiled_rows`);
+        #: ``False`` makes every tick take :meth:`build_problem`.
+        self.use_compiled_rows = True
+        self._axes_of: tuple[int, ...] | None = None
+        self._axes = np.zeros(0, dtype=np.int64)
+
+    @property
+    def compiled_rows(self) -> bool:
+        """Does :meth:`step` form its rows in one compiled call
+        (:func:`hyperik_pin._kernels.recursive_rows`)?
+
+        For ``exact`` and ``successive`` with the default tasks: the tip position, stacked
+        per-obstacle escape rows with the smooth activation, the guard's per-link rows of
+        the same obstacles (or no guard), no centering or posture level. The rows are those
+        of :meth:`build_problem` (tested), formed without its objects. Any other setting,
+        or ``use_compiled_rows = False``, takes :meth:`build_problem`.
+        """
+        s, task, guard = self.settings, self.obstacle_task, self.obstacle_guard_task
+        return (self.use_compiled_rows and self.method in GUARDED_METHODS
+                and type(self.pose_task) is PoseTask and self.pose_task.orientation is None
+                and type(task) is ObstacleAvoidanceTask and type(self.joint_task) is JointLimitTask
+                and task.combine == "stack" and task.rows == "per_obstacle"
+                and task.activation == "smooth"
+                and s.joint_centering == "off" and s.posture_gain == 0.0
+                and (not s.obstacle_guard or (
+                    type(guard) is ObstacleAvoidanceTask and guard.rows == "per_link"
+                    and guard.critical_distance is task.critical_distance
+                    and guard.influence_distance is task.influence_distance
+                    and guard.safety_distance is task.safety_distance
+                    and guard.damper_gain == task.damper_gain)))
 
     def lock_joint(self, index: int) -> None:
         """Force joint ``index`` (0-based) to zero velocity from now on (a fault)."""
@@ -262,23 +292,7 @@ class Controller:
                                                               FloatArray, FloatArray]:
         """Kinematics, distances and all task matrices at (q, t), without solving."""
         kin = self.kinematics
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
-            bad = (np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,)
-                   else np.zeros(0, dtype=int))
-            where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
-                     f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
-            raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
-        landed, self._landed = self._landed, None
-        if landed is not None and (q == landed[0]).all():
-            state = landed[1]  # the step check left the kinematics and distances here
-        else:
-            kin.update(q)
-            state = ObstacleState.from_pairs(
-                self.distances.compute(kin.segment_start, kin.segment_end))
-        target_pos, target_vel = self.target(t)
-        if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
-            raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
+        q, state, target_pos, target_vel = self._measure(q, t)
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         # J_d of every near pair: the first-order clearance check after the solve, and the
         # per-link inequality rows (the same pairs in the same order)
@@ -315,11 +329,72 @@ class Controller:
                                self.robot.joint_names, rest)
         return problem, state, target_pos, bounds.activation
 
+    def _measure(self, q: FloatArray, t: float) -> tuple[FloatArray, ObstacleState, FloatArray,
+                                                         FloatArray]:
+        """Check q, bring kinematics and distances to it, and the target at t:
+        (q, distances, target position, target velocity)."""
+        kin = self.kinematics
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
+            bad = (np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,)
+                   else np.zeros(0, dtype=int))
+            where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
+                     f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
+            raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
+        landed, self._landed = self._landed, None
+        if landed is not None and (q == landed[0]).all():
+            state = landed[1]  # the step check left the kinematics and distances here
+        else:
+            kin.update(q)
+            state = ObstacleState.from_pairs(
+                self.distances.compute(kin.segment_start, kin.segment_end))
+        target_pos, target_vel = self.target(t)
+        if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
+            raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
+        return q, state, target_pos, target_vel
+
+    def _compiled_solve(self, q: FloatArray, t: float
+                        ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
+                                   FloatArray, FloatArray]:
+        """:meth:`build_problem` + solve with the rows of one compiled call
+        (:attr:`compiled_rows`): (solution, lower, upper, distances, target position,
+        joint activations, obstacle activations)."""
+        kin = self.kinematics
+        q, state, target_pos, target_vel = self._measure(q, t)
+        bounds = self.joint_task.bounds(kin.q, self.settings.dt)
+        pairs = state.pairs
+        obs, links = pairs.within(self.obstacle_task.influence_distance)
+        task, pose = self.obstacle_task, self.pose_task
+        if pose.position_axes is not self._axes_of:
+            self._axes_of = pose.position_axes
+            self._axes = np.array(pose.position_axes, dtype=np.int64)
+        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
+         alpha) = recursive_rows(
+            obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
+            pairs.clearance, state.clearance, state.critical_link, state.link_point,
+            state.normal, kin.joint_jacobian, self.robot.segments.support,
+            task.critical_distance, task.influence_distance, task.safety_distance,
+            float(task.gain), float(task.damper_gain), bool(self.settings.obstacle_guard),
+            kin.tip_jacobian(), self._axes, kin.tip_position,
+            np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float),
+            float(pose.gain))
+        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+        solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
+            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower, bounds.upper,
+            ("obstacles", "pose"), time.perf_counter())
+        return (solution, bounds.lower, bounds.upper, state, target_pos, bounds.activation,
+                alpha)
+
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
         """One control tick: joint velocity [rad/s] and the tick's report."""
         start = time.perf_counter()
-        problem, state, target_pos, h = self.build_problem(q, t)
-        solution = self.solver.solve(problem)
+        if self.compiled_rows:
+            solution, lower, upper, state, target_pos, h, alpha = self._compiled_solve(q, t)
+        else:
+            problem, state, target_pos, h = self.build_problem(q, t)
+            solution = self.solver.solve(problem)
+            lower, upper = problem.lower, problem.upper
+            alpha = self.obstacle_task.activations(state)
         qdot = solution.qdot
         statuses: dict[str, str] = {r.name: r.status for r in solution.levels}
         if not np.isfinite(qdot).all():
@@ -332,12 +407,11 @@ class Controller:
         tip = self.kinematics.tip_position.copy()
         gap = target_pos[axes] - tip[axes]
         err = math.sqrt(float(gap @ gap))
-        alpha = self.obstacle_task.activations(state)
         predicted = self._near
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
-                                                         state, problem)
+                                                         state, lower, upper)
         infeasible = not landed_clear or self._clearance_infeasible(predicted, qdot)
         if scale < 1.0:
             below = [r.name for r in solution.levels]
@@ -359,7 +433,7 @@ class Controller:
             self.kinematics.segment_start, self.kinematics.segment_end))
 
     def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
-                    problem: StackProblem) -> tuple[FloatArray, float, bool]:
+                    lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, float, bool]:
         """The step check (``ControllerSettings.step_check``): (qdot, scale, landed clear).
 
         A pair may not land below ``min(its clearance now, d_m / 2)``. ``qdot`` is scaled
@@ -379,7 +453,7 @@ class Controller:
         if not self.scales_steps:
             self._landed = landing
             return qdot, 1.0, False
-        rest = np.clip(0.0, problem.lower, problem.upper)
+        rest = np.clip(0.0, lower, upper)
         watched = failed
         hi = 1.0
         for _ in range(STEP_CHECK_ROUNDS):

@@ -28,6 +28,7 @@ from hyperik_pin.solvers.recursive import (
     level_status,
 )
 from hyperik_pin.stack import StackProblem
+from hyperik_pin.tasks import PoseTask
 
 
 def truncated_pinv(a: np.ndarray) -> np.ndarray:
@@ -530,3 +531,88 @@ def test_step_check_floor_test_equals_the_numpy_table(seed: int) -> None:
             table[rng.uniform(size=shape) < 0.05] = np.inf
         want = bool(np.any(landed < np.minimum(now, guard[:, None]) - 1e-12))
         assert any_below_floor(landed, now, guard) == want
+
+
+COMPILED_CASES = [
+    ("exact", {}),
+    ("successive", {}),
+    ("exact", {"activation_projector": "weighted"}),
+    ("exact", {"obstacle_guard": False}),
+    ("exact", {"joint_limit_activation": "binary", "obstacle_safety_fraction": 0.5}),
+    ("exact", {"step_check": False, "pose_gain": 3.0}),
+]
+
+
+@pytest.mark.parametrize(("method", "options"), COMPILED_CASES)
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, random_q,
+                                                          method: str, options: dict,
+                                                          seed: int) -> None:
+    """Controller.step with its rows from the one compiled call (compiled_rows) against
+    the same controller taking build_problem's tasks and levels, over closed-loop runs on
+    random snakes and worlds (spheres near the body, a floor, a locked joint): the same
+    qdot and the same report, level by level."""
+    rng = np.random.default_rng(95_000 + seed)
+    robot = make_random_snake(rng, "xz" if seed % 2 == 0 else "3d")
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 5, seed % 2 == 0)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    start = kin.tip_position.copy()
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return start + np.array([0.1 * np.sin(t), 0.0, -0.1 * t]), np.array([0.1, 0.0, -0.1])
+
+    settings = hk.ControllerSettings(**options)
+    axes = (0, 2) if seed % 2 == 0 else (0, 1, 2)
+    runs = []
+    for compiled in (True, False):
+        controller = hk.Controller(robot, obstacles, target, method, settings,
+                                   PoseTask(position_axes=axes, gain=settings.pose_gain))
+        controller.lock_joint(1)
+        controller.use_compiled_rows = compiled
+        assert controller.compiled_rows is compiled
+        q, reports = q0.copy(), []
+        for k in range(40):
+            qdot, report = controller.step(q, 0.01 * k)
+            reports.append((qdot, report))
+            q = controller.integrate(q, qdot)
+        runs.append(reports)
+    near = 0
+    for (qa, ra), (qb, rb) in zip(*runs, strict=True):
+        np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(ra.clearance, rb.clearance)
+        np.testing.assert_allclose(ra.obstacle_activation, rb.obstacle_activation, atol=1e-15)
+        np.testing.assert_array_equal(ra.joint_activation, rb.joint_activation)
+        assert ra.level_status == rb.level_status and ra.step_scale == rb.step_scale
+        assert ra.clearance_infeasible == rb.clearance_infeasible
+        for la, lb in zip(ra.solution.levels, rb.solution.levels, strict=True):
+            assert (la.name, la.rows, la.active, la.rank, la.status, la.iterations) == \
+                (lb.name, lb.rows, lb.active, lb.rank, lb.status, lb.iterations)
+            assert la.residual == pytest.approx(lb.residual, abs=1e-12)
+            assert la.sigma_min == pytest.approx(lb.sigma_min, abs=1e-12)
+        near += int(np.count_nonzero(ra.clearance < 0.15))
+    assert near > 0  # obstacles were within d_i: their rows were formed
+
+
+def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -> None:
+    """Settings the compiled rows do not form take build_problem."""
+    rng = np.random.default_rng(96_000)
+    robot = make_random_snake(rng, "xz", joints=6)
+    obstacles = _world(rng, robot, random_q(rng, robot, margin=0.05), 2, True)
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(3), np.zeros(3)
+
+    assert hk.Controller(robot, obstacles, target, "exact").compiled_rows
+    for method, options, pose in [
+            ("hqp", {}, None), ("pinv", {}, None),
+            ("exact", {"obstacle_combine": "sum"}, None),
+            ("exact", {"obstacle_rows": "per_link"}, None),
+            ("exact", {"hqp_obstacle_rows": "per_obstacle"}, None),
+            ("exact", {"joint_centering": "above_pose"}, None),
+            ("exact", {"posture_gain": 1.0}, None),
+            ("exact", {}, PoseTask(orientation="heading"))]:
+        controller = hk.Controller(robot, obstacles, target, method,
+                                   hk.ControllerSettings(**options), pose)
+        assert not controller.compiled_rows, (method, options, pose)

@@ -155,17 +155,26 @@ class RecursiveSolver(Solver):
         n_levels = len(levels)
         eq_off = np.zeros(n_levels + 1, dtype=np.int64)
         in_off = np.zeros(n_levels + 1, dtype=np.int64)
-        rows = [0] * n_levels  # equality + inequality rows of each level
         eq_r = in_r = 0
         for k, level in enumerate(levels):
-            m, p = level.equalities.matrix.shape[0], level.inequalities.matrix.shape[0]
-            eq_r += m
-            in_r += p
-            eq_off[k + 1], in_off[k + 1], rows[k] = eq_r, in_r, m + p
+            eq_r += level.equalities.matrix.shape[0]
+            in_r += level.inequalities.matrix.shape[0]
+            eq_off[k + 1], in_off[k + 1] = eq_r, in_r
         eq_a, eq_b, eq_w = _stacked([lv.equalities for lv in levels], n, eq_r,
                                     ("matrix", "target", "activation"))
         in_c, in_lo, in_hi = _stacked([lv.inequalities for lv in levels], n, in_r,
                                       ("matrix", "lower", "upper"))
+        return self.solve_stacked(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower,
+                                  upper, tuple(lv.name for lv in levels), start)
+
+    def solve_stacked(self, eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray,
+                      eq_off: np.ndarray, in_c: np.ndarray, in_lo: np.ndarray,
+                      in_hi: np.ndarray, in_off: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray, names: tuple[str, ...], start: float) -> Solution:
+        """:meth:`solve` on levels already stacked (float64, contiguous, the shapes of
+        :func:`hyperik_pin._kernels.solve_recursive`; not checked here), named ``names``;
+        ``start`` is the ``time.perf_counter()`` the report's time counts from."""
+        n = lower.shape[0]
         (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
          n_sat, finite) = solve_recursive(
             eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower, upper,
@@ -175,17 +184,18 @@ class RecursiveSolver(Solver):
         passes = int(passes)
         reports = [LevelReport("joint_limits", int(finite), int(n_sat), n - int(n_sat), 0.0, 0.0,
                                0.0, "ok", passes, elapsed)]
-        for k, level in enumerate(levels):
+        for k, name in enumerate(names):
+            rows = int(eq_off[k + 1] - eq_off[k] + in_off[k + 1] - in_off[k])
             res = float(residual[k])
-            status = level_status(res, float(target_norm[k]), rows[k])
-            if level.inequalities.matrix.shape[0]:
+            status = level_status(res, float(target_norm[k]), rows)
+            if in_off[k + 1] > in_off[k]:
                 gap = float(slack[k])
                 if gap > self.infeasible_tolerance:
                     status = "infeasible"
                 elif gap > self.inequality_tolerance and status == "ok":
                     status = "degraded"  # met up to the damping of a near-singular row
                 res = max(res, gap)
-            reports.append(LevelReport(level.name, rows[k], int(acted[k]), int(ranks[k]),
+            reports.append(LevelReport(name, rows, int(acted[k]), int(ranks[k]),
                                        float(smins[k]), float(damps[k]), res, status, passes,
                                        0.0))
         return Solution(qdot, tuple(reports), saturated)
