@@ -188,6 +188,83 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
     return _at_b(scaled, np.ascontiguousarray(u.T))
 
 
+#: Rows up to which the small SVDs are one-sided Jacobi rotations (a few sweeps of the
+#: rows, no LAPACK call: 3.4 against 5.5 µs at 2 x 50, 30 against 38 µs at 12 x 50 on
+#: these machines); above it, or if the rotations do not settle, LAPACK's gesdd.
+JACOBI_ROWS = 16
+
+
+@njit(cache=True, error_model="numpy")
+def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Thin SVD of ``a`` (m, n), m <= n, by one-sided Jacobi rotations of its rows
+    (Hestenes): ``U^T a`` with orthogonal rows, their norms the singular values. Returns
+    (u (m, m), s (m,) descending, vt (m, n), settled)."""
+    m, n = a.shape
+    b = a.copy()
+    u = np.eye(m)
+    norms = np.empty(m)
+    for i in range(m):
+        norms[i] = _dot(b[i], b[i])
+    tol = 2.220446049250313e-16 * m
+    settled = False
+    for _ in range(40):
+        rotated = False
+        for i in range(m - 1):
+            bi = b[i]
+            for j in range(i + 1, m):
+                bj = b[j]
+                gamma = _dot(bi, bj)
+                alpha, beta = norms[i], norms[j]
+                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for c in range(n):
+                    x, y = bi[c], bj[c]
+                    bi[c] = cs * x - sn * y
+                    bj[c] = sn * x + cs * y
+                for r in range(m):
+                    x, y = u[r, i], u[r, j]
+                    u[r, i] = cs * x - sn * y
+                    u[r, j] = sn * x + cs * y
+                norms[i] = _dot(bi, bi)
+                norms[j] = _dot(bj, bj)
+        if not rotated:
+            settled = True
+            break
+    s = np.empty(m)
+    for i in range(m):
+        s[i] = math.sqrt(norms[i])
+    order = np.argsort(-s)
+    u_out = np.empty((m, m))
+    s_out = np.empty(m)
+    vt = np.zeros((m, n))
+    for k in range(m):
+        i = order[k]
+        s_out[k] = s[i]
+        for r in range(m):
+            u_out[r, k] = u[r, i]
+        if s[i] > 0.0:
+            for c in range(n):
+                vt[k, c] = b[i, c] / s[i]
+    return u_out, s_out, vt, settled
+
+
+@njit(cache=True)
+def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thin SVD (u, s descending, vt) of a finite ``a`` (m, n): Jacobi rotations for up
+    to :data:`JACOBI_ROWS` rows (m <= n), else LAPACK."""
+    m, n = a.shape
+    if m <= JACOBI_ROWS and m <= n:
+        u, s, vt, settled = _jacobi_svd(a)
+        if settled:
+            return u, s, vt
+    return np.linalg.svd(a, full_matrices=False)
+
+
 @njit(cache=True)
 def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
                    ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
@@ -195,7 +272,7 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
-    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    u, s, vt = _svd(a)
     sigma_min = s[s.shape[0] - 1]
     lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
@@ -215,7 +292,7 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m))
-    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    u, s, vt = _svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     inv_s = np.zeros(s.shape[0])
     for i in range(s.shape[0]):
@@ -824,7 +901,7 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     x = np.zeros(n)
     if m == 0 or n == 0:
         return x
-    u, s, vt = np.linalg.svd(a, full_matrices=False)
+    u, s, vt = _svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     for k in range(s.shape[0]):
         if s[k] <= tiny:

@@ -616,3 +616,30 @@ def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -
         controller = hk.Controller(robot, obstacles, target, method,
                                    hk.ControllerSettings(**options), pose)
         assert not controller.compiled_rows, (method, options, pose)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_small_svd_equals_lapack(seed: int) -> None:
+    """The Jacobi SVD of the small levels against LAPACK's: singular values, and the
+    factors as a reconstruction with orthonormal U and V rows, on full-rank,
+    rank-deficient (dependent and zero rows) and badly scaled matrices."""
+    from hyperik_pin._kernels import JACOBI_ROWS, _svd
+
+    rng = np.random.default_rng(97_000 + seed)
+    for _ in range(100):
+        m = int(rng.integers(1, JACOBI_ROWS + 1))
+        n = int(rng.integers(m, 60))
+        a = rng.normal(size=(m, n)) * np.logspace(0, -rng.uniform(0, 8), m)[:, None]
+        kind = rng.integers(3)
+        if kind == 1 and m > 2:
+            a[1] = 0.5 * a[0] - 2.0 * a[2]  # dependent
+        elif kind == 2:
+            a[-1] = 0.0  # a zero row
+        u, s, vt = _svd(a)
+        s_ref = np.linalg.svd(a, compute_uv=False)
+        np.testing.assert_allclose(s, s_ref, rtol=0, atol=1e-13 * s_ref[0])
+        assert np.all(np.diff(s) <= 0.0)
+        np.testing.assert_allclose((u * s) @ vt, a, rtol=0, atol=1e-13 * s_ref[0])
+        np.testing.assert_allclose(u.T @ u, np.eye(m), atol=1e-13)
+        rank = int(np.count_nonzero(s > 1e-10 * s[0]))
+        np.testing.assert_allclose(vt[:rank] @ vt[:rank].T, np.eye(rank), atol=1e-9)
