@@ -146,8 +146,10 @@ def body_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, e
     return np.min(dist, axis=1) - radii - LINK_RADIUS
 
 
-def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: int) -> tuple[hk.Obstacle, ...]:
-    """``count`` spheres beside the body, in its plane: a few within d_i, the rest beyond.
+def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: int,
+                      near_count: int | None = None) -> tuple[hk.Obstacle, ...]:
+    """``count`` spheres beside the body, in its plane: a few within d_i (``near_count``,
+    default :data:`NEAR_FRACTION` of them, at least one), the rest beyond.
 
     Each sphere sits beside a random point of the body, on a random side, its centre along
     the in-plane normal; a draw is kept only when its clearance to the *whole* body falls in
@@ -156,7 +158,7 @@ def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: in
     rng = np.random.default_rng(seed)
     lengths = np.linalg.norm(ends - starts, axis=1)
     cumulative = np.concatenate([[0.0], np.cumsum(lengths)])
-    n_near = max(1, round(NEAR_FRACTION * count))
+    n_near = max(1, round(NEAR_FRACTION * count)) if near_count is None else min(near_count, count)
     obstacles: list[hk.Obstacle] = []
     attempts = 0
     while len(obstacles) < count:
@@ -369,6 +371,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--pink-solver", default="daqp", choices=("daqp", "proxqp"))
     parser.add_argument("--qp-backend", help="backend of our hqp (default: ControllerSettings' default)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the obstacle placement")
+    parser.add_argument("--near", type=int, default=None,
+                        help="obstacles placed within d_i of the body, whatever their count "
+                             f"(default: {round(100 * NEAR_FRACTION)}%% of them, at least one); with a "
+                             "fixed count, more obstacles are only far ones")
     parser.add_argument("--json", action="store_true", help="print one JSON list of rows")
     parser.add_argument("--plot", type=Path, help="write a log-scale plot of tick time against joints")
     parser.add_argument("--plot-obstacles", type=int, default=20,
@@ -378,6 +384,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error("--ticks must be >= 1, --warmup >= 0 and 1 <= --rounds <= --ticks")
     if min(args.joints) < 2:
         parser.error("--joints: every snake needs at least 2 joints")
+    if args.near is not None and args.near < 0:
+        parser.error("--near must be >= 0")
     if min(args.obstacles) < 1:
         parser.error("--obstacles: every count must be >= 1")
     if args.plot is not None and args.plot_obstacles not in args.obstacles:
@@ -406,7 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ours: dict[tuple[int, str], OurRunner] = {}
         for count in args.obstacles:
             obstacles = scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                          seed=args.seed + 1000 * joints + count)
+                                          seed=args.seed + 1000 * joints + count,
+                                          near_count=args.near)
             for method in args.methods:
                 ours[count, method] = OurRunner(bench, obstacles, method, target, args.qp_backend)
         interleave([pink_runner, *ours.values()], args.ticks, args.warmup, args.rounds)
