@@ -56,7 +56,8 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
         the link; +z for a centre on the axis), link point and sphere point, shapes (m,),
         (m,), (m, 3), (m, 3), (m, 3); then ``near`` (S, L), the pairs of ``closed``
         spheres within d_i that are not excluded, and ``index`` (S, L), each pair's row in
-        those outputs (-1: no points).
+        those outputs (-1: no points); then each closed sphere's critical link as
+        :func:`critical_pairs` picks it, its first nearest (-1 for the others).
     """
     n_s, n_l = centers.shape[0], starts.shape[0]
     a = np.empty((3, n_l))
@@ -83,14 +84,25 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     sphere_points = np.empty((n_s * n_l, 3))
     near = np.zeros((n_s, n_l), dtype=np.bool_)
     index = np.full((n_s, n_l), -1, dtype=np.int64)
+    critical = np.full(n_s, -1, dtype=np.int64)
     m = 0
     for s in range(n_s):
-        if not closed[s]:
+        if not closed[s] or n_l == 0:
             continue
         lowest = math.inf
+        j = 0  # the critical link as critical_pairs picks it (excluded pairs count as inf)
+        first = math.inf if excluded[s, 0] else clear[s, 0]
+        nan_seen = False
         for i in range(n_l):
-            if not excluded[s, i] and clear[s, i] < lowest:
-                lowest = clear[s, i]
+            d = math.inf if excluded[s, i] else clear[s, i]
+            if d < lowest:
+                lowest = d
+            if not nan_seen:
+                if math.isnan(d):
+                    j, nan_seen = i, True
+                elif d < first:
+                    j, first = i, d
+        critical[s] = j
         for i in range(n_l):
             d = clear[s, i]
             if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
@@ -115,7 +127,7 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             sphere_points[m, 2] = centers[s, 2] + big_r * nz
             m += 1
     return (clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m], near,
-            index)
+            index, critical)
 
 
 @njit(cache=True)
@@ -594,6 +606,31 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
             lo = hi = 0.0
         lower[i], upper[i], activation[i] = lo, hi, max(h_up, h_lo)
     return lower, upper, activation
+
+
+@njit(cache=True)
+def critical_points(first: np.ndarray, clearance: np.ndarray, point_index: np.ndarray,
+                    link_points: np.ndarray, obstacle_points: np.ndarray, normals: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`critical_pairs` when each obstacle's first nearest link ``first`` (O,) is
+    known (the sphere kernel's scan): the same outputs, without scanning the table."""
+    n_obs = clearance.shape[0]
+    best = np.empty(n_obs)
+    link = np.empty(n_obs, dtype=np.int64)
+    p_link = np.zeros((n_obs, 3))
+    p_obs = np.zeros((n_obs, 3))
+    normal = np.zeros((n_obs, 3))
+    for k in range(n_obs):
+        j = first[k]
+        best[k] = clearance[k, j]
+        link[k] = j if math.isfinite(best[k]) else -1
+        row = point_index[k, j]
+        if row >= 0:
+            for c in range(3):
+                p_link[k, c] = link_points[row, c]
+                p_obs[k, c] = obstacle_points[row, c]
+                normal[k, c] = normals[row, c]
+    return best, link, p_link, p_obs, normal
 
 
 @njit(cache=True)

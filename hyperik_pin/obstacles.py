@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import critical_pairs, sphere_pairs
+from ._kernels import critical_pairs, critical_points, sphere_pairs
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -254,6 +254,8 @@ class PairDistances:
             with [m], shape (O,) (``None``: not recorded).
         near_list: ``np.nonzero(near)`` when the engine already had it (the sphere
             kernel lists its pairs in that order); read it through :meth:`near_pairs`.
+        critical_hint: Each obstacle's first nearest link when the engine already had it
+            (the sphere kernel), for :meth:`ObstacleState.from_pairs`.
     """
 
     clearance: FloatArray
@@ -265,6 +267,7 @@ class PairDistances:
     influence: FloatArray | None = field(default=None, compare=False)
     near_list: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False,
                                                             repr=False)
+    critical_hint: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def near_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """(obstacle, link) indices of the near pairs, row-major: ``np.nonzero(near)``,
@@ -643,7 +646,7 @@ class DistanceEngine:
         found: list[tuple[np.ndarray, np.ndarray, FloatArray, FloatArray, FloatArray]] = []
         r = self.link_radius
         if self._round.size:  # spheres: p_0 = c_s - r n, p_obs = c + R n
-            clear, s, link, n, p_link, p_obs, near, index = sphere_pairs(
+            clear, s, link, n, p_link, p_obs, near, index, critical = sphere_pairs(
                 self._round_centers, self._round_radii, r, starts, ends, self._round_excluded,
                 self._round_influence, self._round_closed)
             if self._all_spheres:  # the kernel's tables are the engine's, in order
@@ -651,7 +654,7 @@ class DistanceEngine:
                     clear[self.excluded] = np.inf
                 mine = near[s, link]
                 return PairDistances(clear, near, index, p_link, p_obs, n, self._influence,
-                                     (s[mine], link[mine]))
+                                     (s[mine], link[mine]), critical)
             if s.size:
                 found.append((self._round[s], link, p_link, p_obs, n))
         if self._all_round:  # every obstacle round, in order: the kernel's is the table
@@ -765,7 +768,12 @@ class ObstacleState:
         if pairs.clearance.shape[1] == 0 or n_obs == 0:
             z = np.zeros((n_obs, 3))
             return ObstacleState(np.full(n_obs, np.inf), np.full(n_obs, -1), z, z, z, pairs)
-        clearance, link, link_point, obstacle_point, normal = critical_pairs(
-            pairs.clearance, pairs.point_index, pairs.pair_link_points,
-            pairs.pair_obstacle_points, pairs.pair_normals)
+        if pairs.critical_hint is not None:  # the scan is done: gather its pairs
+            clearance, link, link_point, obstacle_point, normal = critical_points(
+                pairs.critical_hint, pairs.clearance, pairs.point_index,
+                pairs.pair_link_points, pairs.pair_obstacle_points, pairs.pair_normals)
+        else:
+            clearance, link, link_point, obstacle_point, normal = critical_pairs(
+                pairs.clearance, pairs.point_index, pairs.pair_link_points,
+                pairs.pair_obstacle_points, pairs.pair_normals)
         return ObstacleState(clearance, link, link_point, obstacle_point, normal, pairs)

@@ -8,6 +8,7 @@ differences.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -602,6 +603,10 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
     np.testing.assert_array_equal(pairs.near, expected < 0.1)
     state = ObstacleState.from_pairs(pairs)
     np.testing.assert_array_equal(state.critical_link, np.argmin(expected, axis=1))
+    assert pairs.critical_hint is not None  # the kernel's scan, and the table's scan agree
+    scanned = ObstacleState.from_pairs(dataclasses.replace(pairs, critical_hint=None))
+    for field_name in ("clearance", "critical_link", "link_point", "obstacle_point", "normal"):
+        np.testing.assert_array_equal(getattr(state, field_name), getattr(scanned, field_name))
     with_points = pairs.near.copy()
     with_points[np.arange(20), state.critical_link] = True
     for k, link in zip(*np.nonzero(with_points), strict=True):
@@ -702,3 +707,20 @@ def test_pair_points_are_kept_for_near_and_critical_pairs_only() -> None:
     np.testing.assert_array_equal(p_obs, pairs.obstacle_points[obs, links])
     with pytest.raises(ValueError, match="no critical points"):
         pairs.points(np.array([1]), np.array([0]))  # far and not the nearest
+
+
+def test_sphere_kernel_critical_link_ties_go_to_the_first_and_skip_excluded() -> None:
+    """A sphere above the joint of two collinear links is equally near both: its critical
+    link is the first, or the second when the first is excluded (as np.argmin on the
+    table with excluded pairs at inf)."""
+    starts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    ends = np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    for excluded, want in (((), 0), ((0,), 1)):
+        ball = sphere("tie", [1.0, 0.0, 0.5], 0.1, excluded_links=excluded)
+        pairs = DistanceEngine((ball,), np.full(3, 0.01)).compute(starts, ends)
+        if not excluded:
+            assert pairs.clearance[0, 0] == pairs.clearance[0, 1]  # an exact tie
+        state = ObstacleState.from_pairs(pairs)
+        assert state.critical_link[0] == want
+        assert state.clearance[0] == pytest.approx(0.5 - 0.1 - 0.01)
+        np.testing.assert_allclose(state.link_point[0], [1.0, 0.0, 0.01])
