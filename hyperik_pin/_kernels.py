@@ -266,7 +266,7 @@ def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool
 
 
 @njit(cache=True)
-def _svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def thin_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thin SVD (u, s descending, vt) of a finite ``a`` (m, n): Jacobi rotations for up
     to :data:`JACOBI_ROWS` rows (m <= n), else LAPACK."""
     m, n = a.shape
@@ -284,7 +284,7 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
-    u, s, vt = _svd(a)
+    u, s, vt = thin_svd(a)
     sigma_min = s[s.shape[0] - 1]
     lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
@@ -304,7 +304,7 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m))
-    u, s, vt = _svd(a)
+    u, s, vt = thin_svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     inv_s = np.zeros(s.shape[0])
     for i in range(s.shape[0]):
@@ -938,7 +938,7 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     x = np.zeros(n)
     if m == 0 or n == 0:
         return x
-    u, s, vt = _svd(a)
+    u, s, vt = thin_svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     for k in range(s.shape[0]):
         if s[k] <= tiny:

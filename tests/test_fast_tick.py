@@ -623,7 +623,7 @@ def test_small_svd_equals_lapack(seed: int) -> None:
     """The Jacobi SVD of the small levels against LAPACK's: singular values, and the
     factors as a reconstruction with orthonormal U and V rows, on full-rank,
     rank-deficient (dependent and zero rows) and badly scaled matrices."""
-    from hyperik_pin._kernels import JACOBI_ROWS, _svd
+    from hyperik_pin._kernels import JACOBI_ROWS, thin_svd
 
     rng = np.random.default_rng(97_000 + seed)
     for _ in range(100):
@@ -635,7 +635,7 @@ def test_small_svd_equals_lapack(seed: int) -> None:
             a[1] = 0.5 * a[0] - 2.0 * a[2]  # dependent
         elif kind == 2:
             a[-1] = 0.0  # a zero row
-        u, s, vt = _svd(a)
+        u, s, vt = thin_svd(a)
         s_ref = np.linalg.svd(a, compute_uv=False)
         np.testing.assert_allclose(s, s_ref, rtol=0, atol=1e-13 * s_ref[0])
         assert np.all(np.diff(s) <= 0.0)

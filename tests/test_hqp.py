@@ -598,7 +598,7 @@ def test_minimum_norm_active_set_matches_a_qp(seed: int) -> None:
         low[rng.uniform(size=k) < 0.2] = -np.inf
         high[rng.uniform(size=k) < 0.2] = np.inf
         g = rng.normal(scale=2.0, size=m)
-        z, binding, duals, _, ok = least_squares_active_set(
+        z, binding, _, _, ok = least_squares_active_set(
             np.eye(m), -g, matrix, low, high, np.zeros(m), 1e-9, 4 * (k + m) + 16, True)
         finite_l, finite_h = np.isfinite(low), np.isfinite(high)
         rows = np.vstack((matrix[finite_h], -matrix[finite_l]))

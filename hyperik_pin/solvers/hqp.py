@@ -96,7 +96,7 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import carried_rows, complement_basis, least_squares_active_set
+from .._kernels import carried_rows, complement_basis, least_squares_active_set, thin_svd
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -416,7 +416,7 @@ class _Cascade:
             return
         basis = self.row_basis
         projected = matrix - (matrix @ basis.T) @ basis if basis.shape[0] else matrix
-        _, s_svd, vt_svd = np.linalg.svd(projected, full_matrices=False)
+        _, s_svd, vt_svd = thin_svd(np.ascontiguousarray(projected, dtype=np.float64))
         threshold = self.solver.rank_tolerance * max(1.0, float(np.linalg.norm(matrix)))
         rank = int(np.count_nonzero(s_svd > threshold))
         if rank:
@@ -598,7 +598,7 @@ class _Cascade:
         if m:
             projected = a if self.row_basis.shape[0] == 0 else \
                 a - (a @ self.row_basis.T) @ self.row_basis  # (m, n)
-            u_svd, s_svd, vt_svd = np.linalg.svd(projected, full_matrices=False)
+            u_svd, s_svd, vt_svd = thin_svd(np.ascontiguousarray(projected, dtype=np.float64))
             sigma_min = float(s_svd[-1])
             threshold = solver.rank_tolerance * max(1.0, float(np.linalg.norm(a)))
             rank = int(np.count_nonzero(s_svd > threshold))
