@@ -701,24 +701,25 @@ def _reduced_row(out: np.ndarray, point: np.ndarray, direction: np.ndarray, link
 
 
 @njit(cache=True)
-def recursive_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
+def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
                    pair_points: np.ndarray, pair_normals: np.ndarray, pair_clearance: np.ndarray,
                    clearance: np.ndarray, critical_link: np.ndarray, link_point: np.ndarray,
                    normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
                    critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
-                   obstacle_gain: float, damper_gain: float, guard: bool,
+                   obstacle_gain: float, damper_gain: float, escape: bool, guard: bool,
                    tip_jacobian: np.ndarray, axes: np.ndarray, tip: np.ndarray,
                    target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float
                    ):  # type: ignore[no-untyped-def]
-    r"""The two levels of the recursive solvers' default stack, stacked as
-    :func:`solve_recursive` reads them (``Controller.step``'s compiled path; the same rows
-    as :meth:`hyperik_pin.Controller.build_problem` with the default tasks).
+    r"""The two levels of the default stack, stacked as :func:`solve_recursive` reads them
+    (``Controller.step``'s compiled path; the same rows as
+    :meth:`hyperik_pin.Controller.build_problem` with the default tasks).
 
     - Near pairs (``near_obs``, ``near_links``, row-major): their clearance and reduced
       Jacobian :math:`n^T J_p` (3.8) from the pair tables.
-    - Obstacles, equalities: each obstacle within d_i, in order, its critical pair's
-      :math:`J_{d0}`, escape velocity :math:`k_{obs}(d_i - d)` and activation (3.12).
-      Inequalities (``guard``): each near pair's velocity damper
+    - Obstacles, equalities (``escape``, the recursive solvers): each obstacle within
+      d_i, in order, its critical pair's :math:`J_{d0}`, escape velocity
+      :math:`k_{obs}(d_i - d)` and activation (3.12). Inequalities (``guard``, and
+      ``hqp``'s rows): each near pair's velocity damper
       :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)`.
     - Tip: rows ``axes`` of the tip Jacobian, target :math:`\dot x_d + K (x_d - x)`.
 
@@ -745,7 +746,7 @@ def recursive_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np
         width = max(influence[k] - critical[k], 1e-12)
         s = min(max((clearance[k] - critical[k]) / width, 0.0), 1.0)
         alpha[k] = 0.5 * (1.0 + math.cos(math.pi * s))
-        active += clearance[k] < influence[k]
+        active += escape and clearance[k] < influence[k]
     k_pose = axes.shape[0]
     rows = active + k_pose
     eq_a = np.zeros((rows, n))
@@ -753,7 +754,7 @@ def recursive_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np
     eq_w = np.empty(rows)
     r = 0
     for k in range(n_obs):
-        if clearance[k] < influence[k]:
+        if escape and clearance[k] < influence[k]:
             _reduced_row(eq_a[r], link_point[k], normal[k], critical_link[k], joint_jacobian,
                          support)
             eq_b[r] = obstacle_gain * (influence[k] - clearance[k])

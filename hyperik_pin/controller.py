@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import any_below_floor, recursive_rows
+from ._kernels import any_below_floor, stack_rows
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -229,21 +229,24 @@ class Controller:
     @property
     def compiled_rows(self) -> bool:
         """Does :meth:`step` form its rows in one compiled call
-        (:func:`hyperik_pin._kernels.recursive_rows`)?
+        (:func:`hyperik_pin._kernels.stack_rows`)?
 
-        For ``exact`` and ``successive`` with the default tasks: the tip position, stacked
-        per-obstacle escape rows with the smooth activation, the guard's per-link rows of
-        the same obstacles (or no guard), no centering or posture level. The rows are those
-        of :meth:`build_problem` (tested), formed without its objects. Any other setting,
-        or ``use_compiled_rows = False``, takes :meth:`build_problem`.
+        With the default tasks: the tip position, no centering or posture level; for
+        ``exact`` and ``successive`` stacked per-obstacle escape rows with the smooth
+        activation and the guard's per-link rows of the same obstacles (or no guard), for
+        ``hqp`` per-link dampers. The rows are those of :meth:`build_problem` (tested),
+        formed without its task objects; ``exact`` and ``successive`` solve them stacked.
+        Any other setting, or ``use_compiled_rows = False``, takes :meth:`build_problem`.
         """
         s, task, guard = self.settings, self.obstacle_task, self.obstacle_guard_task
-        return (self.use_compiled_rows and self.method in GUARDED_METHODS
-                and type(self.pose_task) is PoseTask and self.pose_task.orientation is None
-                and type(task) is ObstacleAvoidanceTask and type(self.joint_task) is JointLimitTask
+        common = (self.use_compiled_rows and type(self.pose_task) is PoseTask
+                  and self.pose_task.orientation is None and type(task) is ObstacleAvoidanceTask
+                  and type(self.joint_task) is JointLimitTask and task.activation == "smooth"
+                  and s.joint_centering == "off" and s.posture_gain == 0.0)
+        if self.method in INEQUALITY_METHODS:  # hqp: the per-link dampers, the tip
+            return common and task.rows == "per_link"
+        return (common and self.method in GUARDED_METHODS
                 and task.combine == "stack" and task.rows == "per_obstacle"
-                and task.activation == "smooth"
-                and s.joint_centering == "off" and s.posture_gain == 0.0
                 and (not s.obstacle_guard or (
                     type(guard) is ObstacleAvoidanceTask and guard.rows == "per_link"
                     and guard.critical_distance is task.critical_distance
@@ -369,19 +372,28 @@ class Controller:
             self._axes_of = pose.position_axes
             self._axes = np.array(pose.position_axes, dtype=np.int64)
         (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
-         alpha) = recursive_rows(
+         alpha) = stack_rows(
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
-            float(task.gain), float(task.damper_gain), bool(self.settings.obstacle_guard),
+            float(task.gain), float(task.damper_gain), not self.uses_inequalities,
+            self.uses_inequalities or bool(self.settings.obstacle_guard),
             kin.tip_jacobian(), self._axes, kin.tip_position,
             np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float),
             float(pose.gain))
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
-            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower, bounds.upper,
-            ("obstacles", "pose"), time.perf_counter())
+        if self.uses_inequalities:  # hqp: the levels as build_problem makes them
+            n = self.robot.nv
+            problem = StackProblem(bounds.lower, bounds.upper, (
+                Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
+                Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
+                self.robot.joint_names)
+            solution = self.solver.solve(problem)
+        else:
+            solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
+                eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower,
+                bounds.upper, ("obstacles", "pose"), time.perf_counter())
         return (solution, bounds.lower, bounds.upper, state, target_pos, bounds.activation,
                 alpha)
 

@@ -540,6 +540,8 @@ COMPILED_CASES = [
     ("exact", {"obstacle_guard": False}),
     ("exact", {"joint_limit_activation": "binary", "obstacle_safety_fraction": 0.5}),
     ("exact", {"step_check": False, "pose_gain": 3.0}),
+    ("hqp", {}),
+    ("hqp", {"qp_backend": "daqp", "obstacle_damper_gain": 1.0}),
 ]
 
 
@@ -604,9 +606,10 @@ def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(3), np.zeros(3)
 
-    assert hk.Controller(robot, obstacles, target, "exact").compiled_rows
+    for method in ("exact", "successive", "hqp"):
+        assert hk.Controller(robot, obstacles, target, method).compiled_rows
     for method, options, pose in [
-            ("hqp", {}, None), ("pinv", {}, None),
+            ("hqp", {"hqp_obstacle_rows": "per_obstacle"}, None), ("pinv", {}, None),
             ("exact", {"obstacle_combine": "sum"}, None),
             ("exact", {"obstacle_rows": "per_link"}, None),
             ("exact", {"hqp_obstacle_rows": "per_obstacle"}, None),
