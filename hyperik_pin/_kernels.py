@@ -1135,3 +1135,74 @@ def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_
         ids[k] = n + j
         k += 1
     return matrix[:k], low[:k], high[:k], ids[:k]
+
+
+@njit(cache=True)
+def keeps_rows(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, matrix: np.ndarray,
+               row_lower: np.ndarray, row_upper: np.ndarray, tolerance: float) -> bool:
+    """Does ``q`` (n,) keep ``lower <= q <= upper`` and ``row_lower <= matrix q <=
+    row_upper`` (k rows) to ``tolerance``? (``hqp``'s feasibility test of a candidate.)"""
+    for i in range(q.shape[0]):
+        if q[i] < lower[i] - tolerance or q[i] > upper[i] + tolerance:
+            return False
+    for j in range(matrix.shape[0]):
+        value = _dot(matrix[j], q)
+        if value < row_lower[j] - tolerance or value > row_upper[j] + tolerance:
+            return False
+    return True
+
+
+@njit(cache=True)
+def row_figures(eq_matrix: np.ndarray, eq_target: np.ndarray, in_matrix: np.ndarray,
+                in_lower: np.ndarray, in_upper: np.ndarray, q: np.ndarray,
+                active_tolerance: float) -> tuple[float, float, int]:
+    """A level's report figures at ``q``: ``|A q - b|``, the inequality slack
+    ``|max(0, l - C q, C q - u)|`` and the inequality rows within ``active_tolerance`` of
+    a bound."""
+    residual = 0.0
+    for i in range(eq_matrix.shape[0]):
+        gap = _dot(eq_matrix[i], q) - eq_target[i]
+        residual += gap * gap
+    slack = 0.0
+    active = 0
+    for i in range(in_matrix.shape[0]):
+        value = _dot(in_matrix[i], q)
+        excess = max(max(in_lower[i] - value, value - in_upper[i]), 0.0)
+        slack += excess * excess
+        active += value <= in_lower[i] + active_tolerance or value >= in_upper[i] - active_tolerance
+    return math.sqrt(residual), math.sqrt(slack), active
+
+
+@njit(cache=True)
+def check_level_rows(eq_matrix: np.ndarray, eq_target: np.ndarray, eq_activation: np.ndarray,
+                     in_matrix: np.ndarray, in_lower: np.ndarray, in_upper: np.ndarray
+                     ) -> tuple[int, int, bool]:
+    """``hqp``'s checks of a level's rows in one pass: (code, row, every row kept).
+
+    code 0: valid; 1: a non-finite matrix or target entry; 2: an inequality bound that is
+    NaN, ``+inf`` below or ``-inf`` above; 3: inequality row ``row`` has lower > upper.
+    A row is kept when its activation is > 0 (equalities) or a side is finite
+    (inequalities).
+    """
+    for i in range(eq_matrix.shape[0]):
+        if not math.isfinite(eq_target[i]):
+            return 1, i, False
+        for j in range(eq_matrix.shape[1]):
+            if not math.isfinite(eq_matrix[i, j]):
+                return 1, i, False
+    for i in range(in_matrix.shape[0]):
+        for j in range(in_matrix.shape[1]):
+            if not math.isfinite(in_matrix[i, j]):
+                return 1, i, False
+    for i in range(in_lower.shape[0]):  # NaN fails both tests
+        if not (in_lower[i] < math.inf and in_upper[i] > -math.inf):
+            return 2, i, False
+    for i in range(in_lower.shape[0]):
+        if not in_lower[i] <= in_upper[i]:
+            return 3, i, False
+    kept = True
+    for i in range(eq_activation.shape[0]):
+        kept = kept and eq_activation[i] > 0.0
+    for i in range(in_lower.shape[0]):
+        kept = kept and (in_lower[i] > -math.inf or in_upper[i] < math.inf)
+    return 0, -1, kept

@@ -698,3 +698,29 @@ def test_carried_rows_equal_the_numpy_formula(seed: int) -> None:
     np.testing.assert_allclose(carried.matrix, rows[alive], rtol=0, atol=1e-14)
     np.testing.assert_allclose(carried.low, low[alive], rtol=0, atol=1e-14)
     np.testing.assert_allclose(carried.high, high[alive], rtol=0, atol=1e-14)
+
+
+def test_compiled_feasibility_and_report_figures_equal_numpy() -> None:
+    """hqp's compiled candidate test and level figures against the numpy formulas."""
+    from hyperik_pin._kernels import keeps_rows, row_figures
+
+    rng = np.random.default_rng(6300)
+    for _ in range(300):
+        n, k, m = int(rng.integers(1, 9)), int(rng.integers(0, 6)), int(rng.integers(0, 4))
+        q = rng.normal(scale=0.6, size=n)
+        lower, upper = -rng.uniform(0, 1, n), rng.uniform(0, 1, n)
+        lower[rng.uniform(size=n) < 0.2] = -np.inf
+        matrix = rng.normal(size=(k, n))
+        row_lower, row_upper = -rng.uniform(0, 2, k), rng.uniform(0, 2, k)
+        row_upper[rng.uniform(size=k) < 0.3] = np.inf
+        tol = 1e-9
+        values = matrix @ q
+        want = bool(np.all((q >= lower - tol) & (q <= upper + tol))
+                    and np.all((values >= row_lower - tol) & (values <= row_upper + tol)))
+        assert keeps_rows(q, lower, upper, matrix, row_lower, row_upper, tol) == want
+        a, b = rng.normal(size=(m, n)), rng.normal(size=m)
+        residual, slack, active = row_figures(a, b, matrix, row_lower, row_upper, q, 0.05)
+        excess = np.maximum(np.maximum(row_lower - values, values - row_upper), 0.0)
+        assert residual == pytest.approx(np.linalg.norm(a @ q - b), abs=1e-12)
+        assert slack == pytest.approx(np.linalg.norm(excess), abs=1e-12)
+        assert active == np.count_nonzero((values <= row_lower + 0.05) | (values >= row_upper - 0.05))

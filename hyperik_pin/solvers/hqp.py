@@ -96,7 +96,15 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import carried_rows, complement_basis, least_squares_active_set, thin_svd
+from .._kernels import (
+    carried_rows,
+    check_level_rows,
+    complement_basis,
+    keeps_rows,
+    least_squares_active_set,
+    row_figures,
+    thin_svd,
+)
 from ..exceptions import SolverError
 from ..stack import FloatArray, Level, StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -267,22 +275,23 @@ class HierarchicalQPSolver(Solver):
             raise SolverError(f"{where}: inequality shapes {ineq.matrix.shape}, "
                               f"{ineq.lower.shape}, {ineq.upper.shape} do not match "
                               f"(p, {n}), (p,), (p,)")
-        if not (np.isfinite(eq.matrix).all() and np.isfinite(eq.target).all()
-                and np.isfinite(ineq.matrix).all()):
+        f64 = np.float64
+        code, i, all_kept = check_level_rows(
+            np.asarray(eq.matrix, dtype=f64), np.asarray(eq.target, dtype=f64),
+            np.asarray(eq.activation, dtype=f64), np.asarray(ineq.matrix, dtype=f64),
+            np.asarray(ineq.lower, dtype=f64), np.asarray(ineq.upper, dtype=f64))
+        if code == 1:
             raise SolverError(f"{where}: non-finite entries in its matrices or targets")
-        if p:
-            # NaN fails every comparison: one test per side catches NaN and the wrong inf.
-            if not ((ineq.lower < np.inf).all() and (ineq.upper > -np.inf).all()):
-                raise SolverError(f"{where}: inequality bounds must be finite, -inf (lower) "
-                                  "or inf (upper)")
-            if not (ineq.lower <= ineq.upper).all():
-                i = int(np.flatnonzero(ineq.lower > ineq.upper)[0])
-                raise SolverError(f"{where}: inequality row {i} has lower {ineq.lower[i]!r} > "
-                                  f"upper {ineq.upper[i]!r}")
+        if code == 2:
+            raise SolverError(f"{where}: inequality bounds must be finite, -inf (lower) "
+                              "or inf (upper)")
+        if code == 3:
+            raise SolverError(f"{where}: inequality row {i} has lower {ineq.lower[i]!r} > "
+                              f"upper {ineq.upper[i]!r}")
+        if all_kept:
+            return _LevelRows(eq.matrix, eq.target, ineq.matrix, ineq.lower, ineq.upper)
         kept_eq = eq.activation > 0.0
         kept_in = (ineq.lower > -np.inf) | (ineq.upper < np.inf)
-        if kept_eq.all() and kept_in.all():
-            return _LevelRows(eq.matrix, eq.target, ineq.matrix, ineq.lower, ineq.upper)
         return _LevelRows(eq.matrix[kept_eq], eq.target[kept_eq], ineq.matrix[kept_in],
                           ineq.lower[kept_in], ineq.upper[kept_in])
 
@@ -348,16 +357,13 @@ class HierarchicalQPSolver(Solver):
         rows = outcome.rows
         if rows.rows == 0:
             return LevelReport(name, 0, 0, 0, 0.0, 0.0, 0.0, "empty", 0, outcome.time_s)
-        eq_residual = 0.0
-        if rows.eq_matrix.shape[0]:
-            eq_residual = float(np.linalg.norm(rows.eq_matrix @ qdot - rows.eq_target))
-        slack, active = 0.0, 0
-        if rows.in_matrix.shape[0]:
-            values = rows.in_matrix @ qdot
-            slack = float(np.linalg.norm(_violation(values, rows.in_lower, rows.in_upper)))
-            act = self.active_tolerance
-            active = int(np.count_nonzero((values <= rows.in_lower + act)
-                                          | (values >= rows.in_upper - act)))
+        eq_residual, slack, active = row_figures(
+            np.ascontiguousarray(rows.eq_matrix, dtype=np.float64),
+            np.ascontiguousarray(rows.eq_target, dtype=np.float64),
+            np.ascontiguousarray(rows.in_matrix, dtype=np.float64),
+            np.ascontiguousarray(rows.in_lower, dtype=np.float64),
+            np.ascontiguousarray(rows.in_upper, dtype=np.float64), qdot, self.active_tolerance)
+        eq_residual, slack, active = float(eq_residual), float(slack), int(active)
         status: LevelStatus
         if outcome.failed:
             status = "failed"
@@ -401,14 +407,9 @@ class _Cascade:
 
     def feasible(self, q: FloatArray) -> bool:
         """Does ``q`` keep the bounds and every kept inequality (to ``tolerance``)?"""
-        tol = self.solver.tolerance
-        if (q < self.lower - tol).any() or (q > self.upper + tol).any():
-            return False
-        if self.kept_matrix.shape[0]:
-            values = self.kept_matrix @ q
-            if (values < self.kept_lower - tol).any() or (values > self.kept_upper + tol).any():
-                return False
-        return True
+        return bool(keeps_rows(np.ascontiguousarray(q, dtype=np.float64), self.lower,
+                               self.upper, np.ascontiguousarray(self.kept_matrix),
+                               self.kept_lower, self.kept_upper, self.solver.tolerance))
 
     def eliminate(self, matrix: FloatArray) -> None:
         """Append the rows of ``matrix`` (k, n), projected and rank-revealed, to ``R``."""
