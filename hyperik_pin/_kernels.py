@@ -36,7 +36,7 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
                  starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
                  influence: np.ndarray, closed: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                            np.ndarray, np.ndarray]:
+                            np.ndarray, np.ndarray, np.ndarray]:
     """Clearance of every (sphere, capsule link) pair and the critical points of the pairs
     that need them.
 
@@ -807,13 +807,14 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
     """
     n = lower.shape[0]
     n_levels = eq_off.shape[0] - 1
-    weighted_a = np.empty(eq_a.shape)
+    weighted_a = np.empty((eq_a.shape[0], n))
     weighted_b = np.empty(eq_b.shape[0])
     for i in range(eq_a.shape[0]):
         for j in range(n):
             weighted_a[i, j] = eq_a[i, j] * eq_w[i]
         weighted_b[i] = eq_b[i] * eq_w[i]
-    eq_a, eq_b = weighted_a, weighted_b
+    eq_a = weighted_a
+    eq_b = weighted_b
     n_in = in_c.shape[0]
     active = np.zeros(n_in, dtype=np.bool_)
     values = np.zeros(n_in)

@@ -274,7 +274,8 @@ class PairDistances:
         formed once (a scan of the (O, L) table costs more than the tick's other uses
         of it)."""
         if self.near_list is None:
-            object.__setattr__(self, "near_list", np.nonzero(self.near))
+            obstacles, links = np.nonzero(self.near)
+            object.__setattr__(self, "near_list", (obstacles, links))
         assert self.near_list is not None
         return self.near_list
 
@@ -283,7 +284,8 @@ class PairDistances:
         row-major; :meth:`near_pairs` when it is the influence ``near`` was formed with."""
         if self.influence is not None and np.array_equal(influence, self.influence):
             return self.near_pairs()
-        return np.nonzero(self.clearance < np.asarray(influence)[:, None])
+        obstacles, links = np.nonzero(self.clearance < np.asarray(influence)[:, None])
+        return obstacles, links
 
     @staticmethod
     def from_dense(clearance: FloatArray, link_points: FloatArray, obstacle_points: FloatArray,
