@@ -1120,15 +1120,13 @@ def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_
         high[k] = max(upper_b[j] - x[joint], 0.0)
         ids[k] = joint
         k += 1
+    product = kept_matrix @ z_basis if nk and nz else np.zeros((nk, nz))  # BLAS
     for j in range(nk):
         value = _dot(kept_matrix[j], x)
         norm = 0.0
         for c in range(nz):
-            acc = 0.0
-            for i in range(n):
-                acc += kept_matrix[j, i] * z_basis[i, c]
-            matrix[k, c] = acc
-            norm += acc * acc
+            matrix[k, c] = product[j, c]
+            norm += product[j, c] * product[j, c]
         if math.sqrt(norm) <= 1e-12 * kept_scale[j]:
             continue
         low[k] = min(kept_lower[j] - value, 0.0)

@@ -97,6 +97,7 @@ from typing import Any
 import numpy as np
 
 from .._kernels import (
+    JACOBI_ROWS,
     carried_rows,
     check_level_rows,
     complement_basis,
@@ -539,7 +540,9 @@ class _Cascade:
         compiled primal active set (:func:`hyperik_pin._kernels.least_squares_active_set`)
         from ``start`` (which keeps every row); ``None`` when it does not settle (or is
         switched off), and the QP solves the level instead."""
-        if not self.solver.use_active_set:
+        if not self.solver.use_active_set or (not identity and g.shape[0] > JACOBI_ROWS):
+            # many rows in the objective (a level's slacks): each step's SVD would cost more
+            # than the backend's QP (at 200 joints and 100 obstacles, 4.6 ms a level)
             return None
         carried = self.carried(z_basis)
         nz, nvar = z_basis.shape[1], g.shape[1]
