@@ -969,8 +969,10 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
     (zero curvature directions get no step: ``G`` may be rank-deficient), and stops at the
     first row it would cross, which joins the set; at a minimiser of the set the row with
     the most negative multiplier leaves it, and with none the point is optimal (the KKT
-    conditions of a convex QP). A blocking row has a non-zero rate along a step its set
-    leaves unchanged, so the working set stays linearly independent.
+    conditions of a convex QP, checked: the gradient must be a combination of the set's
+    rows). A row blocks only with a rate along the step that is not rounding (relative to
+    the row and the step) and only if it is independent of the set; otherwise the call
+    hands over (``ok`` False) rather than work with a dependent set.
 
     Args:
         g, r: (q, m), (q,). matrix, low, high: rows (k, m) and their bounds (k,), ``±inf``
@@ -995,6 +997,9 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
         scale = max(scale, abs(r[i]))
     for c in range(m):
         scale = max(scale, abs(y0[c]))
+    row_norm = np.empty(k)
+    for i in range(k):
+        row_norm[i] = math.sqrt(_dot(matrix[i], matrix[i]))
     duals = np.zeros(k)
     for iteration in range(max_iterations):
         e = np.empty(q_rows)  # r - G y
@@ -1044,6 +1049,16 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
                 for i in range(j + 1, size):
                     acc -= rr[j, i] * nu[i]
                 nu[j] = acc / rr[j, j] if rr[j, j] != 0.0 else 0.0
+            # stationarity: grad = sum nu_j M_j, else the set is not what the step assumed
+            gap, size_grad = 0.0, 0.0
+            for c in range(m):
+                acc = grad[c]
+                for j in range(size):
+                    acc -= nu[j] * matrix[order[j], c]
+                gap = max(gap, abs(acc))
+                size_grad = max(size_grad, abs(grad[c]))
+            if gap > 1e-9 * max(1.0, size_grad):
+                return y, side != 0, duals, iteration + 1, False
             worst, worst_j = -tolerance, -1  # lambda = side nu >= 0 at a minimiser
             for j in range(size):
                 lam = side[order[j]] * nu[j]
@@ -1062,16 +1077,18 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
                 order[j] = order[j + 1]
             size -= 1
             continue
+        p_norm = math.sqrt(_dot(p, p))
         alpha, block, block_side = 1.0, -1, 0
         for i in range(k):
             if side[i] != 0:
                 continue
             rate = _dot(matrix[i], p)
-            if rate > 1e-15 and high[i] < math.inf:
+            tiny = 1e-12 * row_norm[i] * p_norm  # a rate at the rounding of M_i p: none
+            if rate > tiny and high[i] < math.inf:
                 reach = (high[i] - _dot(matrix[i], y)) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, -1
-            elif rate < -1e-15 and low[i] > -math.inf:
+            elif rate < -tiny and low[i] > -math.inf:
                 reach = (low[i] - _dot(matrix[i], y)) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, 1
@@ -1080,6 +1097,18 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
             y[c] += alpha * p[c]
         if block >= 0:
             if size == m:  # no room for another independent row: give up
+                return y, side != 0, duals, iteration + 1, False
+            coeffs = np.zeros(size)  # the blocking row's part outside the set's rows
+            for j in range(size):
+                for c in range(m):
+                    coeffs[j] += q[c, j] * matrix[block, c]
+            outside = 0.0
+            for c in range(m):
+                acc = matrix[block, c]
+                for j in range(size):
+                    acc -= coeffs[j] * q[c, j]
+                outside += acc * acc
+            if math.sqrt(outside) <= 1e-9 * row_norm[block]:  # dependent: hand over
                 return y, side != 0, duals, iteration + 1, False
             side[block] = block_side
             order[size] = block

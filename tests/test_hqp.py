@@ -724,3 +724,52 @@ def test_compiled_feasibility_and_report_figures_equal_numpy() -> None:
         assert residual == pytest.approx(np.linalg.norm(a @ q - b), abs=1e-12)
         assert slack == pytest.approx(np.linalg.norm(excess), abs=1e-12)
         assert active == np.count_nonzero((values <= row_lower + 0.05) | (values >= row_upper - 0.05))
+
+
+def test_active_set_hands_over_on_dependent_equality_rows() -> None:
+    """Antiparallel and proportional equality rows (locked joints seen through Z) made the
+    working set dependent and its multipliers garbage: the active set must either settle
+    on the optimum or hand over, never settle elsewhere (it did on 64 of 239 such draws)."""
+    from hyperik_pin._kernels import least_squares_active_set
+
+    rng = np.random.default_rng(6400)
+    settled = compared = 0
+    for _ in range(300):
+        m, q_rows = int(rng.integers(3, 12)), int(rng.integers(1, 4))
+        k = int(rng.integers(4, 2 * m + 4))
+        g, r = rng.normal(size=(q_rows, m)), rng.normal(scale=10.0, size=q_rows)
+        matrix = rng.normal(size=(k, m))
+        low, high = -rng.uniform(0.0, 0.5, k), rng.uniform(0.0, 0.5, k)
+        matrix[1], matrix[3] = -matrix[0], 2.0 * matrix[2]
+        low[:4] = high[:4] = 0.0  # two pairs of dependent equality rows
+        y, _, duals, _, ok = least_squares_active_set(
+            g, r, matrix, low, high, np.zeros(m), 1e-9, 4 * (k + m) + 16, False)
+        if not ok:
+            continue
+        settled += 1
+        np.testing.assert_allclose(g.T @ (g @ y - r) + matrix.T @ duals, 0.0, atol=1e-7)
+        want = qpsolvers.solve_qp(g.T @ g + 1e-10 * np.eye(m), -g.T @ r,
+                                  np.vstack((matrix, -matrix)), np.concatenate((high, -low)),
+                                  solver="proxqp", eps_abs=1e-10)
+        if want is None:
+            continue
+        compared += 1
+        ours, theirs = np.sum((g @ y - r) ** 2), np.sum((g @ want - r) ** 2)
+        assert ours <= theirs + 1e-6 * max(1.0, theirs)
+    assert settled >= 200 and compared >= 150
+
+
+def test_active_set_and_backend_agree_with_locked_joints() -> None:
+    """Random stacks with joints held at zero (lower = upper = 0, as locked joints are):
+    the active set and the backend alone reach the same levels."""
+    for seed in range(400):
+        problem = random_stack(300 + seed, 6 + seed % 20)
+        rng = np.random.default_rng(seed)
+        locked = rng.choice(problem.nv, size=min(3, problem.nv - 2), replace=False)
+        lower, upper = problem.lower.copy(), problem.upper.copy()
+        lower[locked] = upper[locked] = 0.0
+        problem = StackProblem(lower, upper, problem.levels)
+        closed = HierarchicalQPSolver().solve(problem)
+        qp = HierarchicalQPSolver(active_set=False).solve(problem)
+        for a, b in zip(closed.levels, qp.levels, strict=True):
+            assert a.residual == pytest.approx(b.residual, abs=1e-6), (seed, a, b)

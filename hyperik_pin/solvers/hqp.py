@@ -57,12 +57,15 @@ Numerics and speed:
   :math:`P = I - R^\top R` (zero without equality rows). If the result keeps the bounds,
   the kept slacks and the level's own inequality rows (to ``tolerance``), it *is* the
   level's optimum (an unconstrained optimum that is feasible). The minimum-norm level
-  likewise tries :math:`R^\top R\, x_K` first; when that misses a carried row it is a
-  projection onto the carried rows (identity Hessian in :math:`z`), solved by a primal
-  active set in one compiled call (:func:`hyperik_pin._kernels.box_projection`), and by
-  the QP below only if that does not settle. In the usual tick (no bound binding,
+  likewise tries :math:`R^\top R\, x_K` first. In the usual tick (no bound binding,
   obstacles satisfied by the pose step) no QP runs at all;
-* otherwise a QP in :math:`(z, w)` is solved on a *working set* of the carried
+* otherwise the level's QP, a least squares under the carried rows and its own, is first
+  solved by a primal active set in one compiled call
+  (:func:`hyperik_pin._kernels.least_squares_active_set`: minimum-norm steps from a
+  feasible start, a KKT check before it is accepted) when its objective has at most
+  :data:`~hyperik_pin._kernels.JACOBI_ROWS` rows (always for the minimum-norm level, a
+  projection); it hands over to the backend when it does not settle;
+* the backend solves a QP in :math:`(z, w)` on a *working set* of the carried
   constraints: those the closed-form step violates and those that bound at this level
   on the previous tick (plus every joint bound when the Hessian is only semi-definite,
   which keeps the set of optima bounded). The solution is checked against every carried
@@ -214,9 +217,10 @@ class HierarchicalQPSolver(Solver):
             arguments forwarded to the qpsolvers backend.
         strict: Raise :class:`~hyperik_pin.exceptions.SolverError` when a level's QP fails
             instead of reporting the level ``failed``.
-        active_set: Try each level's QP first with the compiled primal active set (exact,
-            from a feasible start); the backend solves the levels where it does not settle.
-            ``False``: the backend solves every QP.
+        active_set: Try a level's QP first with the compiled primal active set (exact,
+            from a feasible start) when its objective has at most 16 rows (the minimum-norm
+            level always); the backend solves the others and those where it does not
+            settle. ``False``: the backend solves every QP.
 
     Raises:
         UnknownBackendError: No backend of that name.
@@ -396,7 +400,8 @@ class _Cascade:
         self.kept_matrix = np.zeros((0, n))  # C_j of the levels above, stacked
         self.kept_lower = np.zeros(0)  # l_j - v_j
         self.kept_upper = np.zeros(0)  # u_j + v_j
-        self._kept_scale: FloatArray | None = None  # max(1, |C_j|), for vanishing rows
+        self._kept_scale = np.zeros(0)  # max(1, |C_j|) of kept_matrix, for vanishing rows
+        self._kept_scale_of: FloatArray | None = None  # the kept_matrix it belongs to
 
     # ------------------------------------------------------------ utilities
 
@@ -433,7 +438,8 @@ class _Cascade:
         value a component of ``x`` (one compiled pass,
         :func:`hyperik_pin._kernels.carried_rows`).
         """
-        if self._kept_scale is None:
+        if self._kept_scale_of is not self.kept_matrix:  # kept_matrix is replaced, never edited
+            self._kept_scale_of = self.kept_matrix
             self._kept_scale = np.maximum(np.linalg.norm(self.kept_matrix, axis=1), 1.0)
         matrix, low, high, ids = carried_rows(
             np.ascontiguousarray(z_basis), self.x, self.bounded, self.lower_b, self.upper_b,
@@ -637,7 +643,6 @@ class _Cascade:
                 c, lo, up, violation = c[keep], lo[keep], up[keep], violation[keep]
             if c.shape[0]:
                 self.kept_matrix = np.vstack((self.kept_matrix, c))
-                self._kept_scale = None
                 self.kept_lower = np.concatenate((self.kept_lower, lo - violation))
                 self.kept_upper = np.concatenate((self.kept_upper, up + violation))
         self.eliminate(frozen)
