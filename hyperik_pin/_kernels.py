@@ -1234,3 +1234,151 @@ def check_level_rows(eq_matrix: np.ndarray, eq_target: np.ndarray, eq_activation
     for i in range(in_lower.shape[0]):
         kept = kept and (in_lower[i] > -math.inf or in_upper[i] < math.inf)
     return 0, -1, kept
+
+
+# ------------------------------------------------------------------ keep-in spheres, shells
+@njit(cache=True, inline="always")
+def _unit3(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``(x, y, z)`` normalised; (0, 0, 1) for a vector of norm <= 1e-12."""
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm <= 1e-12:
+        return 0.0, 0.0, 1.0
+    return x / norm, y / norm, z / norm
+
+
+@njit(cache=True)
+def _shell_part(c: np.ndarray, big_r: float, shell: bool, a: np.ndarray, b: np.ndarray,
+                r: float, clip_a: bool, clip_b: bool, out: np.ndarray) -> float:
+    """One part [a, b] of a link against a keep-in sphere or a shell (``shell``: it has a
+    zone): its clearance, with the link point, sphere point and normal in ``out`` (3, 3).
+    The rule of :meth:`hyperik_pin.obstacles.DistanceEngine._attractive_part`."""
+    vx, vy, vz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    ra = math.sqrt((a[0] - c[0]) ** 2 + (a[1] - c[1]) ** 2 + (a[2] - c[2]) ** 2)
+    rb = math.sqrt((b[0] - c[0]) ** 2 + (b[1] - c[1]) ** 2 + (b[2] - c[2]) ** 2)
+    vv = max(vx * vx + vy * vy + vz * vz, _EPS)
+    t_near = ((c[0] - a[0]) * vx + (c[1] - a[1]) * vy + (c[2] - a[2]) * vz) / vv
+    t_near = min(max(t_near, 0.0), 1.0)
+    nx, ny, nz = a[0] + t_near * vx, a[1] + t_near * vy, a[2] + t_near * vz
+    rho_near = math.sqrt((nx - c[0]) ** 2 + (ny - c[1]) ** 2 + (nz - c[2]) ** 2)
+    ra_ok = ra if (not clip_a or not shell) else -math.inf
+    rb_ok = rb if (not clip_b or not shell) else -math.inf
+    far = a if ra_ok >= rb_ok else b
+    rho_far = max(ra_ok, rb_ok)
+    ofx, ofy, ofz = _unit3(far[0] - c[0], far[1] - c[1], far[2] - c[2])
+    onx, ony, onz = _unit3(nx - c[0], ny - c[1], nz - c[2])
+    rho_max = max(ra, rb)
+    inside = rho_max <= big_r if shell else True
+    outside = rho_near >= big_r and not inside
+    crossing = not inside and not outside
+    clear = math.inf
+    out[:] = 0.0
+    if inside and math.isfinite(rho_far):  # must stay inside
+        clear = big_r - rho_far - r
+        out[0, 0], out[0, 1], out[0, 2] = far[0] - r * ofx, far[1] - r * ofy, far[2] - r * ofz
+        out[1, 0], out[1, 1], out[1, 2] = c[0] + big_r * ofx, c[1] + big_r * ofy, c[2] + big_r * ofz
+        out[2, 0], out[2, 1], out[2, 2] = -ofx, -ofy, -ofz
+    clipped_near = (t_near <= 1e-12 and clip_a) or (t_near >= 1.0 - 1e-12 and clip_b)
+    if outside and not clipped_near:  # outside a shell: must stay outside
+        clear = rho_near - big_r - r
+        out[0, 0], out[0, 1], out[0, 2] = nx - r * onx, ny - r * ony, nz - r * onz
+        out[1, 0], out[1, 1], out[1, 2] = c[0] + big_r * onx, c[1] + big_r * ony, c[2] + big_r * onz
+        out[2, 0], out[2, 1], out[2, 2] = onx, ony, onz
+    if crossing:  # through the wall outside every zone: pushed to the nearer side
+        depth_in, depth_out = rho_max - big_r, big_r - rho_near
+        if depth_in <= depth_out:
+            fa = a if ra >= rb else b
+            ux, uy, uz = _unit3(fa[0] - c[0], fa[1] - c[1], fa[2] - c[2])
+            clear = -depth_in - r
+            out[0, 0], out[0, 1], out[0, 2] = fa[0], fa[1], fa[2]
+            out[1, 0], out[1, 1], out[1, 2] = c[0] + big_r * ux, c[1] + big_r * uy, c[2] + big_r * uz
+            out[2, 0], out[2, 1], out[2, 2] = -ux, -uy, -uz
+        else:
+            clear = -depth_out - r
+            out[0, 0], out[0, 1], out[0, 2] = nx, ny, nz
+            out[1, 0], out[1, 1], out[1, 2] = c[0] + big_r * onx, c[1] + big_r * ony, c[2] + big_r * onz
+            out[2, 0], out[2, 1], out[2, 2] = onx, ony, onz
+    return clear
+
+
+@njit(cache=True)
+def shell_pairs(center: np.ndarray, big_r: float, has_zone: bool, zone_center: np.ndarray,
+                zone_radius: float, starts: np.ndarray, ends: np.ndarray, radius: np.ndarray,
+                rim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every link against a keep-in sphere or a shell with one hole
+    (:meth:`hyperik_pin.obstacles.DistanceEngine._attractive_all`): a link through the
+    hole is split at the zone's sphere and its parts inside the zone are not penalised,
+    and its distance to the rim (sampled, ``rim`` (K, 3)) counts too.
+
+    Returns:
+        (clearance (L,), link point, sphere point, normal (L, 3) each).
+    """
+    n_links = starts.shape[0]
+    best = np.full(n_links, np.inf)
+    p_link = np.zeros((n_links, 3))
+    p_obs = np.zeros((n_links, 3))
+    normal = np.zeros((n_links, 3))
+    out = np.zeros((3, 3))
+    piece_a = np.empty(3)
+    piece_b = np.empty(3)
+    for i in range(n_links):
+        a, b, r = starts[i], ends[i], radius[i]
+        through = False
+        first_hi, second_lo = 1.0, 1.0
+        if has_zone:
+            dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+            fx, fy, fz = a[0] - zone_center[0], a[1] - zone_center[1], a[2] - zone_center[2]
+            aa = max(dx * dx + dy * dy + dz * dz, _EPS)
+            bb = 2.0 * (fx * dx + fy * dy + fz * dz)
+            cc = fx * fx + fy * fy + fz * fz - zone_radius ** 2
+            disc = bb * bb - 4.0 * aa * cc
+            root = math.sqrt(max(disc, 0.0))
+            t_in, t_out = (-bb - root) / (2 * aa), (-bb + root) / (2 * aa)
+            through = disc > 0 and t_out > 0.0 and t_in < 1.0
+            if through:
+                first_hi = min(max(t_in, 0.0), 1.0)
+                second_lo = min(max(t_out, 0.0), 1.0)
+        n_parts = 2 if has_zone else 1
+        for part in range(n_parts):
+            if part == 0:
+                lo, hi, clip_a, clip_b = 0.0, first_hi, False, through
+                valid = first_hi > 1e-9 if has_zone else True
+            else:
+                lo, hi, clip_a, clip_b = second_lo, 1.0, through, False
+                valid = through and second_lo < 1.0 - 1e-9
+            if not valid:
+                continue
+            for j in range(3):  # as the numpy version formed them: a + t (b - a)
+                if not has_zone:
+                    piece_a[j], piece_b[j] = a[j], b[j]
+                elif part == 0:
+                    piece_a[j], piece_b[j] = a[j], a[j] + hi * (b[j] - a[j])
+                else:
+                    piece_a[j], piece_b[j] = a[j] + lo * (b[j] - a[j]), b[j]
+            d = _shell_part(center, big_r, has_zone, piece_a, piece_b, r, clip_a, clip_b, out)
+            if d < best[i]:
+                best[i] = d
+                for j in range(3):
+                    p_link[i, j], p_obs[i, j], normal[i, j] = out[0, j], out[1, j], out[2, j]
+        if through and rim.shape[0]:
+            vx, vy, vz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+            vv = max(vx * vx + vy * vy + vz * vz, _EPS)
+            j_best, d_best = 0, math.inf
+            cx = cy = cz = 0.0
+            for j in range(rim.shape[0]):
+                t = ((rim[j, 0] - a[0]) * vx + (rim[j, 1] - a[1]) * vy
+                     + (rim[j, 2] - a[2]) * vz) / vv
+                t = min(max(t, 0.0), 1.0)
+                px, py, pz = a[0] + t * vx, a[1] + t * vy, a[2] + t * vz
+                dist = math.sqrt((px - rim[j, 0]) ** 2 + (py - rim[j, 1]) ** 2
+                                 + (pz - rim[j, 2]) ** 2)
+                if dist < d_best:
+                    j_best, d_best, cx, cy, cz = j, dist, px, py, pz
+            d_rim = d_best - r
+            if d_rim < best[i]:
+                ux, uy, uz = _unit3(cx - rim[j_best, 0], cy - rim[j_best, 1], cz - rim[j_best, 2])
+                best[i] = d_rim
+                p_link[i, 0], p_link[i, 1], p_link[i, 2] = cx - r * ux, cy - r * uy, cz - r * uz
+                for j in range(3):
+                    p_obs[i, j] = rim[j_best, j]
+                normal[i, 0], normal[i, 1], normal[i, 2] = ux, uy, uz
+    return best, p_link, p_obs, normal

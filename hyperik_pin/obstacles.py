@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import critical_pairs, critical_points, sphere_pairs
+from ._kernels import critical_pairs, critical_points, shell_pairs, sphere_pairs
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -336,16 +336,6 @@ def _unit(v: FloatArray, fallback: FloatArray) -> FloatArray:
     return v / n if n > 1e-12 else fallback
 
 
-def _unit_rows(v: FloatArray) -> FloatArray:
-    """Rows of ``v`` normalised; (0, 0, 1) for zero rows."""
-    norm = np.sqrt(np.einsum("li,li->l", v, v))
-    zero = norm <= 1e-12
-    out = v / np.where(zero, 1.0, norm)[:, None]
-    if zero.any():
-        out[zero] = (0.0, 0.0, 1.0)
-    return out
-
-
 def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray
             ) -> tuple[np.ndarray, np.ndarray]:
     """(row, link) of the pairs whose critical points are wanted, for clearances (K, L)
@@ -504,120 +494,16 @@ class DistanceEngine:
 
     def _attractive_all(self, k: int, obs: Obstacle, starts: FloatArray, ends: FloatArray
                         ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Keep-in sphere or one-hole shell for all links at once (vectorised
-        :meth:`_attractive_part` and :meth:`_rim_pair`), shapes (L,), (L, 3) x 3."""
-        n_links = starts.shape[0]
-        radius = self.link_radius
-        if not obs.entrance_zones:
-            parts = [(starts, ends, np.zeros(n_links, bool), np.zeros(n_links, bool),
-                      np.ones(n_links, bool))]
-            through = np.zeros(n_links, dtype=bool)
-        else:
-            zone = obs.entrance_zones[0]
-            d = ends - starts
-            f = starts - zone.center
-            aa = np.maximum(np.einsum("li,li->l", d, d), _EPS)
-            bb = 2.0 * np.einsum("li,li->l", f, d)
-            cc = np.einsum("li,li->l", f, f) - zone.radius ** 2
-            disc = bb * bb - 4.0 * aa * cc
-            root = np.sqrt(np.maximum(disc, 0.0))
-            t_in, t_out = (-bb - root) / (2 * aa), (-bb + root) / (2 * aa)
-            through = (disc > 0) & (t_out > 0.0) & (t_in < 1.0)
-            first_hi = np.where(through, np.clip(t_in, 0.0, 1.0), 1.0)
-            second_lo = np.where(through, np.clip(t_out, 0.0, 1.0), 1.0)
-            parts = [
-                (starts, starts + first_hi[:, None] * d, np.zeros(n_links, bool), through,
-                 first_hi > 1e-9),
-                (starts + second_lo[:, None] * d, ends, through, np.zeros(n_links, bool),
-                 through & (second_lo < 1.0 - 1e-9)),
-            ]
-        best = np.full(n_links, np.inf)
-        best_link = np.zeros((n_links, 3))
-        best_obs = np.zeros((n_links, 3))
-        best_n = np.zeros((n_links, 3))
-        for a, b, clip_a, clip_b, valid in parts:
-            d_, pl, po, nn = self._attractive_parts(obs, a, b, radius, clip_a, clip_b)
-            better = valid & (d_ < best)
-            best = np.where(better, d_, best)
-            best_link[better], best_obs[better], best_n[better] = pl[better], po[better], nn[better]
-        rim = self._rims[k]
-        if rim.shape[0] and np.any(through):
-            idx = np.flatnonzero(through)
-            a, b = starts[idx], ends[idx]
-            v = b - a
-            vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
-            t = np.clip(np.einsum("lki,li->lk", rim[None] - a[:, None], v) / vv[:, None], 0.0, 1.0)
-            closest = a[:, None] + t[..., None] * v[:, None]  # (m, K, 3)
-            dist = np.linalg.norm(closest - rim[None], axis=2)
-            j = np.argmin(dist, axis=1)
-            rows = np.arange(idx.size)
-            d_rim = dist[rows, j] - radius[idx]
-            pc, pr = closest[rows, j], rim[j]
-            n_rim = _unit_rows(pc - pr)
-            better = d_rim < best[idx]
-            sel = idx[better]
-            best[sel] = d_rim[better]
-            best_link[sel] = (pc - radius[idx, None] * n_rim)[better]
-            best_obs[sel], best_n[sel] = pr[better], n_rim[better]
-        return best, best_link, best_obs, best_n
-
-    def _attractive_parts(self, obs: Obstacle, a: FloatArray, b: FloatArray, radius: FloatArray,
-                          clip_a: np.ndarray, clip_b: np.ndarray
-                          ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Vectorised :meth:`_attractive_part`: parts (L, 3), clipped-end flags (L,)."""
-        c, big_r = obs.center, obs.radius
-        ra = np.linalg.norm(a - c, axis=1)
-        rb = np.linalg.norm(b - c, axis=1)
-        v = b - a
-        vv = np.maximum(np.einsum("li,li->l", v, v), _EPS)
-        t_near = np.clip(np.einsum("li,li->l", c[None] - a, v) / vv, 0.0, 1.0)
-        near_pt = a + t_near[:, None] * v
-        rho_near = np.linalg.norm(near_pt - c, axis=1)
-        shell = bool(obs.entrance_zones)
-        # farthest end point, among the unclipped ones for a shell
-        use_a = ~clip_a if shell else np.ones_like(clip_a)
-        use_b = ~clip_b if shell else np.ones_like(clip_b)
-        ra_ok = np.where(use_a, ra, -np.inf)
-        rb_ok = np.where(use_b, rb, -np.inf)
-        far_is_a = ra_ok >= rb_ok
-        far = np.where(far_is_a[:, None], a, b)
-        rho_far = np.maximum(ra_ok, rb_ok)
-        out_far = _unit_rows(far - c)
-        out_near = _unit_rows(near_pt - c)
-        rho_max = np.maximum(ra, rb)
-        inside = rho_max <= big_r if shell else np.ones(a.shape[0], dtype=bool)
-        outside = (rho_near >= big_r) & ~inside
-        crossing = ~inside & ~outside
-        clear = np.full(a.shape[0], np.inf)
-        lp = np.zeros_like(a)
-        op = np.zeros_like(a)
-        nn = np.zeros_like(a)
-        # inside: must stay inside (keep-in, or the part of a shell crossing inside)
-        ok_in = inside & np.isfinite(rho_far)
-        clear = np.where(ok_in, big_r - rho_far - radius, clear)
-        lp[ok_in] = (far - radius[:, None] * out_far)[ok_in]
-        op[ok_in] = (c + big_r * out_far)[ok_in]
-        nn[ok_in] = -out_far[ok_in]
-        # outside a shell: must stay outside, unless the nearest point is a clipped end
-        clipped_near = ((t_near <= 1e-12) & clip_a) | ((t_near >= 1.0 - 1e-12) & clip_b)
-        ok_out = outside & ~clipped_near
-        clear = np.where(ok_out, rho_near - big_r - radius, clear)
-        lp[ok_out] = (near_pt - radius[:, None] * out_near)[ok_out]
-        op[ok_out] = (c + big_r * out_near)[ok_out]
-        nn[ok_out] = out_near[ok_out]
-        # crossing the wall outside every zone: penetration, pushed to the nearer side
-        far_all = np.where((ra >= rb)[:, None], a, b)
-        out_far_all = _unit_rows(far_all - c)
-        depth_in, depth_out = rho_max - big_r, big_r - rho_near
-        go_in = crossing & (depth_in <= depth_out)
-        go_out = crossing & (depth_in > depth_out)
-        clear = np.where(go_in, -depth_in - radius, clear)
-        lp[go_in], op[go_in] = far_all[go_in], (c + big_r * out_far_all)[go_in]
-        nn[go_in] = -out_far_all[go_in]
-        clear = np.where(go_out, -depth_out - radius, clear)
-        lp[go_out], op[go_out] = near_pt[go_out], (c + big_r * out_near)[go_out]
-        nn[go_out] = out_near[go_out]
-        return clear, lp, op, nn
+        """Keep-in sphere or one-hole shell for all links at once, shapes (L,), (L, 3) x 3:
+        :meth:`_attractive_part` and :meth:`_rim_pair` of every link in one compiled loop
+        (:func:`hyperik_pin._kernels.shell_pairs`)."""
+        zone = obs.entrance_zones[0] if obs.entrance_zones else None
+        return shell_pairs(np.asarray(obs.center, dtype=float), float(obs.radius),
+                           zone is not None,
+                           np.zeros(3) if zone is None else np.asarray(zone.center, dtype=float),
+                           0.0 if zone is None else float(zone.radius),
+                           np.ascontiguousarray(starts), np.ascontiguousarray(ends),
+                           self.link_radius, self._rims[k])
 
     def _rim_pair(self, k: int, a: FloatArray, b: FloatArray,
                   radius: float) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:

@@ -460,13 +460,16 @@ def test_prototype_start_clears_its_obstacle_by_0_17() -> None:
     assert state.critical_link[0] == 1  # link 2 (1-based) is the nearest
 
 
-def test_vectorised_shell_matches_the_per_link_reference() -> None:
-    """The all-links shell path agrees with the link-by-link one (clipping, rim, normals)."""
+@pytest.mark.parametrize(("zoned", "planar"), [(True, True), (True, False), (False, False)])
+def test_vectorised_shell_matches_the_per_link_reference(zoned: bool, planar: bool) -> None:
+    """The all-links path (compiled) of a shell with a hole, or of a keep-in sphere, agrees
+    with the link-by-link one: clipping, rim, both points and normals, planar and 3D."""
+    zones = (EntranceZone(np.array([-0.925, 0.0, 1.55]), 0.2),) if zoned else ()
     shell = Obstacle("outer", "attractive_sphere", np.array([-0.9, 0.0, 3.0]), 0.05, 0.1,
-                     radius=1.45, entrance_zones=(EntranceZone(np.array([-0.925, 0.0, 1.55]), 0.2),))
+                     radius=1.45, entrance_zones=zones)
     engine = DistanceEngine((shell,), np.full(13, 0.01))
     rng = np.random.default_rng(123)
-    plane = np.array([1.0, 0.0, 1.0])
+    plane = np.array([1.0, 0.0, 1.0]) if planar else np.ones(3)
     compared = 0
     for _ in range(300):
         centre = np.array([-0.925, 0.0, 1.55]) + rng.normal(0.0, 0.4, 3) * plane
@@ -481,6 +484,7 @@ def test_vectorised_shell_matches_the_per_link_reference() -> None:
             compared += 1
             assert pairs.clearance[0, link] == pytest.approx(ref[0], abs=1e-12)
             np.testing.assert_allclose(pairs.link_points[0, link], ref[1], atol=1e-12)
+            np.testing.assert_allclose(pairs.obstacle_points[0, link], ref[2], atol=1e-12)
             np.testing.assert_allclose(pairs.normals[0, link], ref[3], atol=1e-12)
     assert compared > 1000
 
