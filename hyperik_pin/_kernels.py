@@ -642,11 +642,7 @@ def critical_pairs(clearance: np.ndarray, point_index: np.ndarray, link_points: 
     of the pair arrays; zero for a pair without points); link -1 where the clearance is
     not finite."""
     n_obs, n_links = clearance.shape
-    best = np.empty(n_obs)
-    link = np.empty(n_obs, dtype=np.int64)
-    p_link = np.zeros((n_obs, 3))
-    p_obs = np.zeros((n_obs, 3))
-    normal = np.zeros((n_obs, 3))
+    first = np.zeros(n_obs, dtype=np.int64)
     for k in range(n_obs):
         j = 0
         for i in range(n_links):
@@ -656,15 +652,8 @@ def critical_pairs(clearance: np.ndarray, point_index: np.ndarray, link_points: 
                 break
             if d < clearance[k, j]:
                 j = i
-        best[k] = clearance[k, j]
-        link[k] = j if math.isfinite(best[k]) else -1
-        row = point_index[k, j]
-        if row >= 0:
-            for c in range(3):
-                p_link[k, c] = link_points[row, c]
-                p_obs[k, c] = obstacle_points[row, c]
-                normal[k, c] = normals[row, c]
-    return best, link, p_link, p_obs, normal
+        first[k] = j
+    return critical_points(first, clearance, point_index, link_points, obstacle_points, normals)
 
 
 @njit(cache=True)
