@@ -449,13 +449,11 @@ def test_compiled_joint_bounds_equal_the_numpy_bounds(activation: str, seed: int
     assert np.all(q[limited] + got.lower[limited] * dt >= lower[limited] - 1e-12)
 
 
-def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, random_q) -> None:
-    """The controller hands its near pairs' J_d to the guard rows: they are reused when the
-    pairs are the guard's own, and recomputed (not misassigned) when they are not."""
+def _controller_at_random_state(make_random_snake, random_q, rng: np.random.Generator):
+    """An ``exact`` controller of a random 8-joint planar snake among six spheres and a
+    floor, its kinematics and distances at a random q: (controller, kinematics, state)."""
     from hyperik_pin.obstacles import ObstacleState
-    from hyperik_pin.tasks.obstacle_avoidance import NearPairs
 
-    rng = np.random.default_rng(91_000)
     robot = make_random_snake(rng, "xz", joints=8)
     q = random_q(rng, robot, margin=0.05)
     obstacles = _world(rng, robot, q, 6, True)
@@ -464,6 +462,16 @@ def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, ra
     kin.update(q)
     state = ObstacleState.from_pairs(controller.distances.compute(kin.segment_start,
                                                                   kin.segment_end))
+    return controller, kin, state
+
+
+def test_guard_rows_reuse_jacobians_only_of_the_same_pairs(make_random_snake, random_q) -> None:
+    """The controller hands its near pairs' J_d to the guard rows: they are reused when the
+    pairs are the guard's own, and recomputed (not misassigned) when they are not."""
+    from hyperik_pin.tasks.obstacle_avoidance import NearPairs
+
+    rng = np.random.default_rng(91_000)
+    controller, kin, state = _controller_at_random_state(make_random_snake, random_q, rng)
     task = controller.obstacle_guard_task
     plain = task.inequality_rows(kin, state)
     assert plain.rows >= 2
@@ -484,18 +492,11 @@ def test_escape_rows_take_known_jacobians_only_of_their_own_pairs(make_random_sn
     """The per-obstacle escape rows take the J_d of their critical pairs from the near
     pairs the controller hands over, found by pair (not by position), and compute them
     for pairs that are not there."""
-    from hyperik_pin.obstacles import ObstacleState
     from hyperik_pin.tasks.obstacle_avoidance import NearPairs
 
     rng = np.random.default_rng(92_000)
-    robot = make_random_snake(rng, "xz", joints=8)
-    q = random_q(rng, robot, margin=0.05)
-    obstacles = _world(rng, robot, q, 6, True)
-    controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), "exact")
-    kin = controller.kinematics
-    kin.update(q)
-    state = ObstacleState.from_pairs(controller.distances.compute(kin.segment_start,
-                                                                  kin.segment_end))
+    controller, kin, state = _controller_at_random_state(make_random_snake, random_q, rng)
+    robot = controller.robot
     task = controller.obstacle_task
     plain = task.equality_rows(kin, state)
     near = controller._near_pairs(state)
