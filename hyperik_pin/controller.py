@@ -214,8 +214,7 @@ class Controller:
         self.last_state: ObstacleState | None = None
         self.scales_steps = s.step_check and (method in GUARDED_METHODS
                                               or method in INEQUALITY_METHODS)
-        self._guard_floor = 0.5 * dm[:, None]
-        self._guard_floor_row = np.ascontiguousarray(self._guard_floor[:, 0])
+        self._guard_floor = 0.5 * dm  # d_m / 2 of each obstacle: the step check's floor
         self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
         self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
@@ -295,7 +294,7 @@ class Controller:
                                                               FloatArray, FloatArray]:
         """Kinematics, distances and all task matrices at (q, t), without solving."""
         kin = self.kinematics
-        q, state, target_pos, target_vel = self._measure(q, t)
+        state, target_pos, target_vel = self._measure(q, t)
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         # J_d of every near pair: the first-order clearance check after the solve, and the
         # per-link inequality rows (the same pairs in the same order)
@@ -332,10 +331,9 @@ class Controller:
                                self.robot.joint_names, rest)
         return problem, state, target_pos, bounds.activation
 
-    def _measure(self, q: FloatArray, t: float) -> tuple[FloatArray, ObstacleState, FloatArray,
-                                                         FloatArray]:
-        """Check q, bring kinematics and distances to it, and the target at t:
-        (q, distances, target position, target velocity)."""
+    def _measure(self, q: FloatArray, t: float) -> tuple[ObstacleState, FloatArray, FloatArray]:
+        """Check q, bring kinematics (``kinematics.q``) and distances to it, and the target
+        at t: (distances, target position, target velocity)."""
         kin = self.kinematics
         q = np.asarray(q, dtype=float)
         if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
@@ -354,7 +352,7 @@ class Controller:
         target_pos, target_vel = self.target(t)
         if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
-        return q, state, target_pos, target_vel
+        return state, target_pos, target_vel
 
     def _compiled_solve(self, q: FloatArray, t: float
                         ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
@@ -363,7 +361,7 @@ class Controller:
         (:attr:`compiled_rows`): (solution, lower, upper, distances, target position,
         joint activations, obstacle activations)."""
         kin = self.kinematics
-        q, state, target_pos, target_vel = self._measure(q, t)
+        state, target_pos, target_vel = self._measure(q, t)
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         pairs = state.pairs
         obs, links = pairs.within(self.obstacle_task.influence_distance)
@@ -457,10 +455,10 @@ class Controller:
         """
         landing = self._land(q, qdot)
         if not any_below_floor(landing[1].pairs.clearance, state.pairs.clearance,
-                               self._guard_floor_row):
+                               self._guard_floor):
             self._landed = landing
             return qdot, 1.0, True
-        floor = np.minimum(state.pairs.clearance, self._guard_floor) - 1e-12
+        floor = np.minimum(state.pairs.clearance, self._guard_floor[:, None]) - 1e-12
         failed = landing[1].pairs.clearance < floor
         if not self.scales_steps:
             self._landed = landing
