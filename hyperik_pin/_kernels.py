@@ -131,6 +131,45 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
 
 
 @njit(cache=True)
+def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
+                 starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
+                 influence: np.ndarray, any_excluded: bool
+                 ):  # type: ignore[no-untyped-def]
+    """A world of spheres only (every one closed-form, in the engine's order): the pair
+    table of :func:`sphere_pairs` with the excluded pairs at ``inf``, the near pairs listed
+    (row-major) and every sphere's critical pair gathered (:func:`critical_points`), in one
+    call (``DistanceEngine.state``).
+
+    Returns:
+        (clear, normals, link points, sphere points, near, index, critical link hint,
+        near spheres, near links, then per sphere: clearance, critical link, link point,
+        sphere point, normal).
+    """
+    closed = np.ones(centers.shape[0], dtype=np.bool_)
+    clear, rows, links, normals, link_points, sphere_points, near, index, critical = \
+        sphere_pairs(centers, radii, link_radius, starts, ends, excluded, influence, closed)
+    if any_excluded:
+        for k in range(clear.shape[0]):
+            for i in range(clear.shape[1]):
+                if excluded[k, i]:
+                    clear[k, i] = np.inf
+    m = 0
+    for r in range(rows.shape[0]):
+        m += near[rows[r], links[r]]
+    near_obs = np.empty(m, dtype=np.int64)
+    near_links = np.empty(m, dtype=np.int64)
+    j = 0
+    for r in range(rows.shape[0]):
+        if near[rows[r], links[r]]:
+            near_obs[j], near_links[j] = rows[r], links[r]
+            j += 1
+    best, link, p_link, p_obs, normal = critical_points(critical, clear, index, link_points,
+                                                        sphere_points, normals)
+    return (clear, normals, link_points, sphere_points, near, index, critical, near_obs,
+            near_links, best, link, p_link, p_obs, normal)
+
+
+@njit(cache=True)
 def any_below_floor(landed: np.ndarray, now: np.ndarray, guard: np.ndarray) -> bool:
     """Does any pair land below ``min(now, guard) - 1e-12``? ``landed`` and ``now`` (O, L)
     [m], ``guard`` (O,) [m]: the step check's test (``Controller._check_step``), without
@@ -883,6 +922,109 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
         finite += math.isfinite(lower[i]) + math.isfinite(upper[i])
     return (qdot, ranks, smins, damps, passes, residual, target_norm, slack, n_active, saturated,
             n_sat, finite)
+
+
+@njit(cache=True)
+def closing_in(clearance: np.ndarray, jacobians: np.ndarray, obstacles: np.ndarray,
+               critical: np.ndarray, qdot: np.ndarray, dt: float) -> bool:
+    r"""Is the obstacle level not being kept (``Controller._clearance_infeasible``)? Some
+    near pair ``r`` (clearance (m,), J_d (m, n), obstacle (m,)) is below its obstacle's d_m
+    (``critical`` (O,)) and still closing in, :math:`\dot d = J_d \dot q < -10^{-9}`, or
+    the step takes it through the surface, :math:`d + \dot d\,dt < 0`."""
+    for r in range(clearance.shape[0]):
+        rate = _dot(jacobians[r], qdot)
+        if ((clearance[r] < critical[obstacles[r]] and rate < -1e-9)
+                or clearance[r] + rate * dt < 0.0):
+            return True
+    return False
+
+
+@njit(cache=True)
+def level_figures(eq_off: np.ndarray, in_off: np.ndarray, acted: np.ndarray, ranks: np.ndarray,
+                  smins: np.ndarray, damps: np.ndarray, residual: np.ndarray,
+                  target_norm: np.ndarray, slack: np.ndarray) -> np.ndarray:
+    """:func:`solve_recursive`'s per-level figures as one (K, 8) table: rows, rows that
+    acted, rank, σ_min, λ, equality residual, |b|, inequality slack, inequality rows
+    (``RecursiveSolver.solution`` reads it)."""
+    n_levels = eq_off.shape[0] - 1
+    figures = np.empty((n_levels, 9))
+    for k in range(n_levels):
+        figures[k, 0] = eq_off[k + 1] - eq_off[k] + in_off[k + 1] - in_off[k]
+        figures[k, 1], figures[k, 2] = acted[k], ranks[k]
+        figures[k, 3], figures[k, 4] = smins[k], damps[k]
+        figures[k, 5], figures[k, 6], figures[k, 7] = residual[k], target_norm[k], slack[k]
+        figures[k, 8] = in_off[k + 1] - in_off[k]
+    return figures
+
+
+@njit(cache=True)
+def solve_recursive_figures(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray,
+                            eq_off: np.ndarray, in_c: np.ndarray, in_lo: np.ndarray,
+                            in_hi: np.ndarray, in_off: np.ndarray, lower: np.ndarray,
+                            upper: np.ndarray, exact: bool, weighted: bool, epsilon: float,
+                            max_damping: float, max_saturation_passes: int,
+                            max_inequality_passes: int, inequality_tolerance: float
+                            ):  # type: ignore[no-untyped-def]
+    """:func:`solve_recursive` with its report as :func:`level_figures`: (qdot, figures,
+    joints at a bound, counts: saturation passes, joints at a bound, finite bounds)."""
+    (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
+     n_sat, finite) = solve_recursive(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,
+                                      lower, upper, exact, weighted, epsilon, max_damping,
+                                      max_saturation_passes, max_inequality_passes,
+                                      inequality_tolerance)
+    figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
+                            slack)
+    return qdot, figures, saturated, np.array([passes, n_sat, finite], dtype=np.int64)
+
+
+@njit(cache=True)
+def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
+                   middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
+                   max_velocity: float, dt: float, limit_gain: float, smooth: bool,
+                   near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
+                   pair_points: np.ndarray, pair_normals: np.ndarray, pair_clearance: np.ndarray,
+                   clearance: np.ndarray, critical_link: np.ndarray, link_point: np.ndarray,
+                   normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
+                   critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
+                   obstacle_gain: float, damper_gain: float, guard: bool,
+                   tip_jacobian: np.ndarray, axes: np.ndarray, tip: np.ndarray,
+                   target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float,
+                   exact: bool, weighted: bool, epsilon: float, max_damping: float,
+                   max_saturation_passes: int, max_inequality_passes: int,
+                   inequality_tolerance: float):  # type: ignore[no-untyped-def]
+    r"""The solve of one tick of ``exact`` or ``successive`` with the default tasks, in one
+    call: :func:`joint_bounds`, :func:`stack_rows` (escape rows, the guard's dampers if
+    ``guard``, the tip), :func:`solve_recursive`, and the first-order check of
+    ``Controller._clearance_infeasible`` on the result.
+
+    Returns:
+        (qdot (n,); the bounds' lower, upper and activation as rows of (3, n); each
+        obstacle's activation (O,); the near pairs' clearance (m,) and J_d (m, n);
+        ``figures`` (K, 9) of :func:`level_figures`; joints at a bound (n,); and ``counts``: saturation
+        passes, joints at a bound, finite bounds, and 1 if :func:`closing_in`).
+    """
+    lower, upper, activation = joint_bounds(q, lower_limit, upper_limit, middle, band, limited,
+                                            locked, max_velocity, dt, limit_gain, smooth)
+    (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
+     alpha) = stack_rows(near_obs, near_links, point_index, pair_points, pair_normals,
+                         pair_clearance, clearance, critical_link, link_point, normal,
+                         joint_jacobian, support, critical, influence, safety, obstacle_gain,
+                         damper_gain, True, guard, tip_jacobian, axes, tip, target_position,
+                         target_velocity, pose_gain)
+    (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
+     n_sat, finite) = solve_recursive(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,
+                                      lower, upper, exact, weighted, epsilon, max_damping,
+                                      max_saturation_passes, max_inequality_passes,
+                                      inequality_tolerance)
+    n = q.shape[0]
+    bounds = np.empty((3, n))
+    for i in range(n):
+        bounds[0, i], bounds[1, i], bounds[2, i] = lower[i], upper[i], activation[i]
+    figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
+                            slack)
+    infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)
+    counts = np.array([passes, n_sat, finite, infeasible], dtype=np.int64)
+    return qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts
 
 
 # ------------------------------------------------------------------ hierarchical QP

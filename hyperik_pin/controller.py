@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import any_below_floor, stack_rows
+from ._kernels import any_below_floor, closing_in, recursive_tick, stack_rows
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -278,8 +278,7 @@ class Controller:
                 f"{self.robot.joint_names[i]!r}: [{self.robot.lower[i]:.6g}, "
                 f"{self.robot.upper[i]:.6g}]")
         self.kinematics.update(q)
-        state = ObstacleState.from_pairs(
-            self.distances.compute(self.kinematics.segment_start, self.kinematics.segment_end))
+        state = self.distances.state(self.kinematics.segment_start, self.kinematics.segment_end)
         inside = np.flatnonzero(state.clearance < 0)
         if inside.size and not allow_penetration:
             k = int(inside[0])
@@ -347,8 +346,7 @@ class Controller:
             state = landed[1]  # the step check left the kinematics and distances here
         else:
             kin.update(q)
-            state = ObstacleState.from_pairs(
-                self.distances.compute(kin.segment_start, kin.segment_end))
+            state = self.distances.state(kin.segment_start, kin.segment_end)
         target_pos, target_vel = self.target(t)
         if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
@@ -356,50 +354,69 @@ class Controller:
 
     def _compiled_solve(self, q: FloatArray, t: float
                         ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
-                                   FloatArray, FloatArray]:
+                                   FloatArray, FloatArray, bool | None]:
         """:meth:`build_problem` + solve with the rows of one compiled call
         (:attr:`compiled_rows`): (solution, lower, upper, distances, target position,
-        joint activations, obstacle activations)."""
+        joint activations, obstacle activations, the first-order check of
+        :meth:`_clearance_infeasible` on the solution when the call made it, else None).
+        ``exact`` and ``successive`` also solve in that call
+        (:func:`hyperik_pin._kernels.recursive_tick`)."""
         kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
-        bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         pairs = state.pairs
         obs, links = pairs.within(self.obstacle_task.influence_distance)
         task, pose = self.obstacle_task, self.pose_task
         if pose.position_axes is not self._axes_of:
             self._axes_of = pose.position_axes
             self._axes = np.array(pose.position_axes, dtype=np.int64)
-        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
-         alpha) = stack_rows(
+        target_pos = np.asarray(target_pos, dtype=float)
+        target_vel = np.asarray(target_vel, dtype=float)
+        s = self.settings
+        if not self.uses_inequalities:
+            joints, solver = self.joint_task, self.solver
+            limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
+            start = time.perf_counter()
+            qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts = recursive_tick(
+                kin.q, lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
+                float(s.dt), float(joints.gain), joints.activation == "smooth",
+                obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
+                pairs.clearance, state.clearance, state.critical_link, state.link_point,
+                state.normal, kin.joint_jacobian, self.robot.segments.support,
+                task.critical_distance, task.influence_distance, task.safety_distance,
+                float(task.gain), float(task.damper_gain), bool(s.obstacle_guard),
+                kin.tip_jacobian(), self._axes, kin.tip_position, target_pos, target_vel,
+                float(pose.gain), solver.variant == "exact", solver.weighted, solver.epsilon,
+                solver.max_damping, solver.max_saturation_passes, solver.max_inequality_passes,
+                solver.inequality_tolerance)
+            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+            solution = solver.solution(qdot, figures, saturated, counts, ("obstacles", "pose"),
+                                       start)
+            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
+                    bool(counts[3]))
+        bounds = self.joint_task.bounds(kin.q, s.dt)
+        (eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, near_clear, near_j, alpha) = stack_rows(
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
-            float(task.gain), float(task.damper_gain), not self.uses_inequalities,
-            self.uses_inequalities or bool(self.settings.obstacle_guard),
-            kin.tip_jacobian(), self._axes, kin.tip_position,
-            np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float),
-            float(pose.gain))
+            float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
+            self._axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        if self.uses_inequalities:  # hqp: the levels as build_problem makes them
-            n = self.robot.nv
-            problem = StackProblem(bounds.lower, bounds.upper, (
-                Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
-                Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
-                self.robot.joint_names)
-            solution = self.solver.solve(problem)
-        else:
-            solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
-                eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower,
-                bounds.upper, ("obstacles", "pose"), time.perf_counter())
-        return (solution, bounds.lower, bounds.upper, state, target_pos, bounds.activation,
-                alpha)
+        n = self.robot.nv  # hqp: the levels as build_problem makes them
+        problem = StackProblem(bounds.lower, bounds.upper, (
+            Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
+            Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
+            self.robot.joint_names)
+        return (self.solver.solve(problem), bounds.lower, bounds.upper, state, target_pos,
+                bounds.activation, alpha, None)
 
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
         """One control tick: joint velocity [rad/s] and the tick's report."""
         start = time.perf_counter()
+        checked: bool | None = None  # the first-order check, if the solve made it
         if self.compiled_rows:
-            solution, lower, upper, state, target_pos, h, alpha = self._compiled_solve(q, t)
+            (solution, lower, upper, state, target_pos, h, alpha,
+             checked) = self._compiled_solve(q, t)
         else:
             problem, state, target_pos, h = self.build_problem(q, t)
             solution = self.solver.solve(problem)
@@ -412,6 +429,7 @@ class Controller:
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
             statuses = {name: "failed" for name in statuses}
+            checked = None
         self.last_state = state
         axes = list(self.pose_task.position_axes)
         tip = self.kinematics.tip_position.copy()
@@ -422,7 +440,9 @@ class Controller:
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
                                                          state, lower, upper)
-        infeasible = not landed_clear or self._clearance_infeasible(predicted, qdot)
+        infeasible = not landed_clear or (
+            checked if checked is not None and scale == 1.0
+            else self._clearance_infeasible(predicted, qdot))
         if scale < 1.0:
             below = [r.name for r in solution.levels]
             for name in below[below.index("obstacles") + 1:] if "obstacles" in below else below:
@@ -439,8 +459,8 @@ class Controller:
         """Kinematics and distances where ``qdot`` takes ``q`` in one tick."""
         q_next = self.integrate(q, qdot)
         self.kinematics.update(q_next)
-        return q_next, ObstacleState.from_pairs(self.distances.compute(
-            self.kinematics.segment_start, self.kinematics.segment_end))
+        return q_next, self.distances.state(self.kinematics.segment_start,
+                                            self.kinematics.segment_end)
 
     def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
                     lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, float, bool]:
@@ -513,12 +533,9 @@ class Controller:
         """
         if predicted is None:
             return False
-        rate = predicted.jacobians @ qdot
-        clearance = predicted.clearance
-        closing_below = ((clearance < self.obstacle_task.critical_distance[predicted.obstacles])
-                         & (rate < -1e-9))
-        through = clearance + rate * self.settings.dt < 0.0
-        return bool(np.any(closing_below | through))
+        return bool(closing_in(predicted.clearance, predicted.jacobians, predicted.obstacles,
+                               self.obstacle_task.critical_distance,
+                               np.ascontiguousarray(qdot, dtype=float), float(self.settings.dt)))
 
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""

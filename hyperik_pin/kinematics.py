@@ -155,6 +155,7 @@ class Kinematics:
         self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
+        self._world_aligned = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
         self._planar = (PlanarSegments(self._chain, self._seg_index, segs.start_local,
@@ -167,16 +168,20 @@ class Kinematics:
         model, data = self.robot.model, self.data
         self.q = np.array(q, dtype=float)
         pin.computeJointJacobians(model, data, self.q)
-        pin.updateFramePlacement(model, data, self.robot.tip_frame_id)
+        tip_frame = self.robot.tip_frame_id
+        pin.updateFramePlacement(model, data, tip_frame)
         # oMf: placement of the tip frame in the world (copied: Pinocchio returns references).
-        tip = data.oMf[self.robot.tip_frame_id]
-        self.tip_position = np.array(tip.translation)
-        self.tip_rotation = np.array(tip.rotation)
-        self._tip_jacobian = np.reshape(pin.getFrameJacobian(
-            model, data, self.robot.tip_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED),
-            (6, model.nv))
-        # world-frame joint Jacobians, [v at the world origin; omega], (6, nv)
-        self.joint_jacobian = np.reshape(data.J, (6, model.nv))
+        tip = data.oMf[tip_frame].homogeneous
+        self.tip_position = tip[:3, 3].copy()
+        self.tip_rotation = tip[:3, :3].copy()
+        # eigenpy returns (6,) for a one-joint robot
+        self._tip_jacobian = pin.getFrameJacobian(model, data, tip_frame, self._world_aligned)
+        # world-frame joint Jacobians, [v at the world origin; omega], (6, nv): a view of
+        # Pinocchio's data, valid until the next update
+        self.joint_jacobian = data.J
+        if model.nv == 1:
+            self._tip_jacobian = np.reshape(self._tip_jacobian, (6, 1))
+            self.joint_jacobian = np.reshape(self.joint_jacobian, (6, 1))
         if self._planar is not None:
             self.segment_start, self.segment_end = self._planar(self.q)
             return

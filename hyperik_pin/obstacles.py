@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import critical_pairs, critical_points, shell_pairs, sphere_pairs
+from ._kernels import critical_pairs, critical_points, shell_pairs, sphere_pairs, sphere_state
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -602,6 +602,21 @@ class DistanceEngine:
             k, link, p_link, p_obs, n = (np.concatenate(part) for part in zip(*found, strict=True))
         index[k, link] = np.arange(k.shape[0])
         return PairDistances(clearance, near, index, p_link, p_obs, n, self._influence)
+
+    def state(self, starts: FloatArray, ends: FloatArray) -> ObstacleState:
+        """``ObstacleState.from_pairs(self.compute(starts, ends))``: the pairs and each
+        obstacle's critical pair. A world of spheres only takes one compiled call
+        (:func:`hyperik_pin._kernels.sphere_state`)."""
+        n_links = self.link_radius.shape[0]
+        if not (self._all_spheres and n_links and starts.shape == ends.shape == (n_links, 3)):
+            return ObstacleState.from_pairs(self.compute(starts, ends))
+        (clear, normals, p_link, p_obs, near, index, critical, near_obs, near_links, best, link,
+         link_point, obstacle_point, normal) = sphere_state(
+            self._round_centers, self._round_radii, self.link_radius, starts, ends,
+            self._round_excluded, self._round_influence, self._any_excluded)
+        pairs = PairDistances(clear, near, index, p_link, p_obs, normals, self._influence,
+                              (near_obs, near_links), critical)
+        return ObstacleState(best, link, link_point, obstacle_point, normal, pairs)
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

@@ -283,8 +283,9 @@ REFERENCE_SOLVERS = {"exact": ReferenceExact, "successive": ReferenceSuccessive}
 
 
 def _world(rng: np.random.Generator, robot: hk.RobotModel, q: np.ndarray, count: int,
-           planar: bool) -> tuple[Obstacle, ...]:
-    """Spheres 0-0.3 m off random points of the body (many within d_i), and a plane."""
+           planar: bool, floor: bool = True) -> tuple[Obstacle, ...]:
+    """Spheres 0-0.3 m off random points of the body (many within d_i), and a plane
+    (``floor``)."""
     kin = Kinematics(robot)
     kin.update(q)
     obstacles: list[Obstacle] = []
@@ -303,6 +304,8 @@ def _world(rng: np.random.Generator, robot: hk.RobotModel, q: np.ndarray, count:
         engine = DistanceEngine((candidate,), robot.segments.radius)
         if np.min(engine.compute(kin.segment_start, kin.segment_end).clearance) > 0.0:
             obstacles.append(candidate)
+    if not floor:
+        return tuple(obstacles)
     lowest = float(np.min(kin.segment_start[:, 2])) - 0.12
     obstacles.append(Obstacle("floor", "half_space", np.array([0.0, 0.0, lowest]), 0.05, 0.15,
                               normal=np.array([0.0, 0.0, 1.0])))
@@ -534,6 +537,37 @@ def test_step_check_floor_test_equals_the_numpy_table(seed: int) -> None:
         assert any_below_floor(landed, now, guard) == want
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_closing_in_equals_the_numpy_check(seed: int) -> None:
+    """The compiled first-order check (a near pair below d_m closing in, or a step through
+    the surface) against the numpy formula it replaced, with rates at the -1e-9 threshold
+    and landings exactly on the surface."""
+    from hyperik_pin._kernels import closing_in
+
+    rng = np.random.default_rng(41 + seed)
+    seen = set()
+    for _ in range(300):
+        m, n, n_obs = int(rng.integers(0, 6)), int(rng.integers(1, 9)), int(rng.integers(1, 4))
+        obstacles = rng.integers(0, n_obs, m)
+        critical = np.round(rng.uniform(0.0, 0.1, n_obs), 2)
+        clearance = np.round(rng.uniform(-0.02, 0.15, m), 2)
+        jacobians = np.round(rng.normal(size=(m, n)), 1)
+        qdot = np.round(rng.normal(size=n), 1)
+        dt = float(rng.choice([0.01, 0.1, 1.0]))
+        rate = jacobians @ qdot
+        if m and rng.random() < 0.3:  # a rate on the threshold, or a landing on the surface
+            rate_row = rng.integers(m)
+            qdot = np.zeros(n)
+            jacobians[rate_row] = 0.0
+            jacobians[rate_row, 0], qdot[0] = 1.0, float(rng.choice([-1e-9, -2e-9, 0.0]))
+            rate = jacobians @ qdot
+        want = bool(np.any(((clearance < critical[obstacles]) & (rate < -1e-9))
+                           | (clearance + rate * dt < 0.0)))
+        assert closing_in(clearance, jacobians, obstacles, critical, qdot, dt) == want
+        seen.add(want)
+    assert seen == {True, False}
+
+
 COMPILED_CASES = [
     ("exact", {}),
     ("successive", {}),
@@ -546,19 +580,27 @@ COMPILED_CASES = [
 ]
 
 
+def controller_spheres_only(robot: hk.RobotModel, obstacles: tuple[Obstacle, ...]) -> bool:
+    """Does the distance engine take its one-call sphere path (``DistanceEngine.state``)?"""
+    return DistanceEngine(obstacles, robot.segments.radius)._all_spheres
+
+
 @pytest.mark.parametrize(("method", "options"), COMPILED_CASES)
 @pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("floor", [True, False])
 def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, random_q,
                                                           method: str, options: dict,
-                                                          seed: int) -> None:
-    """Controller.step with its rows from the one compiled call (compiled_rows) against
-    the same controller taking build_problem's tasks and levels, over closed-loop runs on
-    random snakes and worlds (spheres near the body, a floor, a locked joint): the same
-    qdot and the same report, level by level."""
+                                                          seed: int, floor: bool) -> None:
+    """Controller.step with its rows from the one compiled call (compiled_rows; for
+    ``exact`` and ``successive`` the solve too) against the same controller taking
+    build_problem's tasks and levels, over closed-loop runs on random snakes and worlds
+    (spheres near the body, with and without a floor, a locked joint): the same qdot and
+    the same report, level by level."""
     rng = np.random.default_rng(95_000 + seed)
     robot = make_random_snake(rng, "xz" if seed % 2 == 0 else "3d")
     q0 = random_q(rng, robot, margin=0.05)
-    obstacles = _world(rng, robot, q0, 5, seed % 2 == 0)
+    obstacles = _world(rng, robot, q0, 5, seed % 2 == 0, floor)
+    assert controller_spheres_only(robot, obstacles) is not floor
     kin = Kinematics(robot)
     kin.update(q0)
     start = kin.tip_position.copy()

@@ -595,7 +595,8 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
             offset[:] = 0.0
         obstacles.append(Obstacle(f"s{k}", "repulsive_sphere", point + offset, 0.02, 0.1,
                                   radius=r_s, excluded_links=(link,) if k % 7 == 0 else ()))
-    pairs = DistanceEngine(tuple(obstacles), radius).compute(starts, ends)
+    engine = DistanceEngine(tuple(obstacles), radius)
+    pairs = engine.compute(starts, ends)
     expected = np.full((20, n_links), np.inf)
     for k, obstacle in enumerate(obstacles):
         for link in range(n_links):
@@ -635,6 +636,15 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
         np.testing.assert_array_equal(got, want)
     other = np.full(20, 0.3)  # another influence distance: its own scan, not the list
     for got, want in zip(pairs.within(other), np.nonzero(expected < 0.3), strict=True):
+        np.testing.assert_array_equal(got, want)
+    # the engine's one-call state (the control tick's) is the one assembled from the table
+    fused = engine.state(starts, ends)
+    for field_name in ("clearance", "critical_link", "link_point", "obstacle_point", "normal"):
+        np.testing.assert_array_equal(getattr(fused, field_name), getattr(state, field_name))
+    for field_name in ("clearance", "near", "point_index", "pair_link_points",
+                       "pair_obstacle_points", "pair_normals", "influence", "critical_hint"):
+        np.testing.assert_array_equal(getattr(fused.pairs, field_name), getattr(pairs, field_name))
+    for got, want in zip(fused.pairs.near_pairs(), pairs.near_pairs(), strict=True):
         np.testing.assert_array_equal(got, want)
 
 

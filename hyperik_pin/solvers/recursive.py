@@ -39,7 +39,7 @@ from typing import Literal
 
 import numpy as np
 
-from .._kernels import solve_recursive
+from .._kernels import solve_recursive_figures
 from ..exceptions import SolverError
 from ..stack import StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -174,30 +174,34 @@ class RecursiveSolver(Solver):
         """:meth:`solve` on levels already stacked (float64, contiguous, the shapes of
         :func:`hyperik_pin._kernels.solve_recursive`; not checked here), named ``names``;
         ``start`` is the ``time.perf_counter()`` the report's time counts from."""
-        n = lower.shape[0]
-        (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
-         n_sat, finite) = solve_recursive(
+        qdot, figures, saturated, counts = solve_recursive_figures(
             eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower, upper,
             self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
             self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance)
+        return self.solution(qdot, figures, saturated, counts, names, start)
+
+    def solution(self, qdot: np.ndarray, figures: np.ndarray, saturated: np.ndarray,
+                 counts: np.ndarray, names: tuple[str, ...], start: float) -> Solution:
+        """The :class:`Solution` of a compiled solve: ``figures`` (K, 9) and ``counts``
+        (saturation passes, joints at a bound, finite bounds, ...) as
+        :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
         elapsed = time.perf_counter() - start
-        passes = int(passes)
-        reports = [LevelReport("joint_limits", int(finite), int(n_sat), n - int(n_sat), 0.0, 0.0,
+        passes, n_sat = int(counts[0]), int(counts[1])
+        n = qdot.shape[0]
+        reports = [LevelReport("joint_limits", int(counts[2]), n_sat, n - n_sat, 0.0, 0.0,
                                0.0, "ok", passes, elapsed)]
-        for k, name in enumerate(names):
-            rows = int(eq_off[k + 1] - eq_off[k] + in_off[k + 1] - in_off[k])
-            res = float(residual[k])
-            status = level_status(res, float(target_norm[k]), rows)
-            if in_off[k + 1] > in_off[k]:
-                gap = float(slack[k])
+        for k, (rows, acted, rank, smin, damp, res, target_norm, gap, inequalities) in \
+                enumerate(figures.tolist()):
+            rows = int(rows)
+            status = level_status(res, target_norm, rows)
+            if inequalities:
                 if gap > self.infeasible_tolerance:
                     status = "infeasible"
                 elif gap > self.inequality_tolerance and status == "ok":
                     status = "degraded"  # met up to the damping of a near-singular row
                 res = max(res, gap)
-            reports.append(LevelReport(name, rows, int(acted[k]), int(ranks[k]),
-                                       float(smins[k]), float(damps[k]), res, status, passes,
-                                       0.0))
+            reports.append(LevelReport(names[k], rows, int(acted), int(rank), smin, damp, res,
+                                       status, passes, 0.0))
         return Solution(qdot, tuple(reports), saturated)
 
 
