@@ -185,6 +185,49 @@ def any_below_floor(landed: np.ndarray, now: np.ndarray, guard: np.ndarray) -> b
     return False
 
 
+@njit(cache=True)
+def all_finite(x: np.ndarray) -> bool:
+    """``np.isfinite(x).all()`` of a 1-D array, without the temporary."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+               upper: np.ndarray) -> np.ndarray:
+    """``np.minimum(np.maximum(q + qdot dt, lower), upper)`` of (n,) vectors
+    (``Controller.integrate``; a NaN stays NaN, as with numpy)."""
+    out = np.empty(q.shape[0])
+    for i in range(q.shape[0]):
+        x = q[i] + qdot[i] * dt
+        if not x >= lower[i]:  # np.maximum: NaN wins
+            x = lower[i] if not math.isnan(x) else x
+        if not x <= upper[i]:
+            x = upper[i] if not math.isnan(x) else x
+        out[i] = x
+    return out
+
+
+@njit(cache=True)
+def same_values(x: np.ndarray, y: np.ndarray) -> bool:
+    """``(x == y).all()`` of two 1-D arrays of one length (a NaN equals nothing)."""
+    for i in range(x.shape[0]):
+        if not x[i] == y[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def axes_distance(x: np.ndarray, y: np.ndarray, axes: np.ndarray) -> float:
+    """``|x[axes] - y[axes]|`` of two vectors."""
+    total = 0.0
+    for axis in axes:
+        total += (x[axis] - y[axis]) ** 2
+    return math.sqrt(total)
+
+
 # ------------------------------------------------------------------ recursive solve
 #: Singular values below this are zero whatever the matrix's scale: task matrices are
 #: O(1) and projected ones are noise below it (a relative tolerance alone inverts noise).

@@ -12,7 +12,16 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import any_below_floor, closing_in, recursive_tick, stack_rows
+from ._kernels import (
+    all_finite,
+    any_below_floor,
+    axes_distance,
+    closing_in,
+    euler_step,
+    recursive_tick,
+    same_values,
+    stack_rows,
+)
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -196,6 +205,10 @@ class Controller:
         self.solver = get_solver(method, **options)
         self.kinematics = Kinematics(robot)
         self.distances = DistanceEngine(obstacles, robot.segments.radius)
+        di = np.array([o.influence_distance for o in obstacles])
+        # the engine's own array when they agree: PairDistances.within then skips comparing
+        self._within = (self.distances.influence
+                        if np.array_equal(di, self.distances.influence) else di)
         self.locked = (np.zeros(robot.nv, dtype=bool) if locked_joints is None
                        else np.asarray(locked_joints, dtype=bool))
         self.joint_task = JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
@@ -335,20 +348,25 @@ class Controller:
         at t: (distances, target position, target velocity)."""
         kin = self.kinematics
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.robot.nv,) or not np.isfinite(q).all():
+        if q.shape != (self.robot.nv,) or not all_finite(q):
             bad = (np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,)
                    else np.zeros(0, dtype=int))
             where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
                      f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
             raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
         landed, self._landed = self._landed, None
-        if landed is not None and (q == landed[0]).all():
+        if landed is not None and same_values(q, landed[0]):
             state = landed[1]  # the step check left the kinematics and distances here
         else:
             kin.update(q)
             state = self.distances.state(kin.segment_start, kin.segment_end)
         target_pos, target_vel = self.target(t)
-        if not (np.isfinite(target_pos).all() and np.isfinite(target_vel).all()):
+        target_pos = np.asarray(target_pos, dtype=float)
+        target_vel = np.asarray(target_vel, dtype=float)
+        if not (target_pos.shape == target_vel.shape == (3,)):
+            raise TargetError(f"target at t={t} must be a position and a velocity of shape "
+                              f"(3,), got shapes {target_pos.shape}, {target_vel.shape}")
+        if not (all_finite(target_pos) and all_finite(target_vel)):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
         return state, target_pos, target_vel
 
@@ -364,13 +382,9 @@ class Controller:
         kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
-        obs, links = pairs.within(self.obstacle_task.influence_distance)
+        obs, links = pairs.within(self._within)
         task, pose = self.obstacle_task, self.pose_task
-        if pose.position_axes is not self._axes_of:
-            self._axes_of = pose.position_axes
-            self._axes = np.array(pose.position_axes, dtype=np.int64)
-        target_pos = np.asarray(target_pos, dtype=float)
-        target_vel = np.asarray(target_vel, dtype=float)
+        axes = self._position_axes()
         s = self.settings
         if not self.uses_inequalities:
             joints, solver = self.joint_task, self.solver
@@ -384,7 +398,7 @@ class Controller:
                 state.normal, kin.joint_jacobian, self.robot.segments.support,
                 task.critical_distance, task.influence_distance, task.safety_distance,
                 float(task.gain), float(task.damper_gain), bool(s.obstacle_guard),
-                kin.tip_jacobian(), self._axes, kin.tip_position, target_pos, target_vel,
+                kin.tip_jacobian(), axes, kin.tip_position, target_pos, target_vel,
                 float(pose.gain), solver.variant == "exact", solver.weighted, solver.epsilon,
                 solver.max_damping, solver.max_saturation_passes, solver.max_inequality_passes,
                 solver.inequality_tolerance)
@@ -400,7 +414,7 @@ class Controller:
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
             float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
-            self._axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
+            axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
         n = self.robot.nv  # hqp: the levels as build_problem makes them
         problem = StackProblem(bounds.lower, bounds.upper, (
@@ -409,6 +423,14 @@ class Controller:
             self.robot.joint_names)
         return (self.solver.solve(problem), bounds.lower, bounds.upper, state, target_pos,
                 bounds.activation, alpha, None)
+
+    def _position_axes(self) -> np.ndarray:
+        """The tip task's position axes as an int64 array, formed again only when the
+        task's tuple is replaced."""
+        if self.pose_task.position_axes is not self._axes_of:
+            self._axes_of = self.pose_task.position_axes
+            self._axes = np.array(self._axes_of, dtype=np.int64)
+        return self._axes
 
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
         """One control tick: joint velocity [rad/s] and the tick's report."""
@@ -424,17 +446,15 @@ class Controller:
             alpha = self.obstacle_task.activations(state)
         qdot = solution.qdot
         statuses: dict[str, str] = {r.name: r.status for r in solution.levels}
-        if not np.isfinite(qdot).all():
+        if not all_finite(qdot):
             # Never hand a non-finite command to a robot: hold still, and say so.
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
             statuses = {name: "failed" for name in statuses}
             checked = None
         self.last_state = state
-        axes = list(self.pose_task.position_axes)
         tip = self.kinematics.tip_position.copy()
-        gap = target_pos[axes] - tip[axes]
-        err = math.sqrt(float(gap @ gap))
+        err = axes_distance(target_pos, tip, self._position_axes())
         predicted = self._near
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
@@ -539,5 +559,9 @@ class Controller:
 
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""
-        q_next = np.asarray(q, dtype=float) + qdot * self.settings.dt
-        return np.minimum(np.maximum(q_next, self.robot.lower), self.robot.upper)
+        q = np.asarray(q, dtype=float)
+        qdot = np.asarray(qdot, dtype=float)
+        lower, upper = self.robot.lower, self.robot.upper
+        if q.shape == qdot.shape == lower.shape:  # one compiled loop
+            return euler_step(q, qdot, float(self.settings.dt), lower, upper)
+        return np.minimum(np.maximum(q + qdot * self.settings.dt, lower), upper)

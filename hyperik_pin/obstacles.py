@@ -282,7 +282,8 @@ class PairDistances:
     def within(self, influence: FloatArray) -> tuple[np.ndarray, np.ndarray]:
         """(obstacle, link) of the pairs with clearance below ``influence`` (O,) [m],
         row-major; :meth:`near_pairs` when it is the influence ``near`` was formed with."""
-        if self.influence is not None and np.array_equal(influence, self.influence):
+        if self.influence is not None and (influence is self.influence
+                                           or np.array_equal(influence, self.influence)):
             return self.near_pairs()
         obstacles, links = np.nonzero(self.clearance < np.asarray(influence)[:, None])
         return obstacles, links
@@ -602,6 +603,12 @@ class DistanceEngine:
             k, link, p_link, p_obs, n = (np.concatenate(part) for part in zip(*found, strict=True))
         index[k, link] = np.arange(k.shape[0])
         return PairDistances(clearance, near, index, p_link, p_obs, n, self._influence)
+
+    @property
+    def influence(self) -> FloatArray:
+        """Each obstacle's influence distance d_i [m], (O,): the ``near`` of every
+        :class:`PairDistances` this engine makes is formed with this array."""
+        return self._influence
 
     def state(self, starts: FloatArray, ends: FloatArray) -> ObstacleState:
         """``ObstacleState.from_pairs(self.compute(starts, ends))``: the pairs and each

@@ -537,6 +537,49 @@ def test_step_check_floor_test_equals_the_numpy_table(seed: int) -> None:
         assert any_below_floor(landed, now, guard) == want
 
 
+def test_small_checks_equal_numpy() -> None:
+    """The tick's compiled checks against the numpy expressions they replace, with NaN,
+    inf, -0.0 and empty vectors."""
+    from hyperik_pin._kernels import all_finite, axes_distance, euler_step, same_values
+
+    rng = np.random.default_rng(42)
+    specials = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0])
+    for _ in range(500):
+        n = int(rng.integers(0, 6))
+        x = rng.normal(size=n)
+        y = x.copy()
+        for v in (x, y):
+            if n and rng.random() < 0.5:
+                v[rng.integers(n)] = rng.choice(specials)
+        assert all_finite(x) == bool(np.isfinite(x).all())
+        lower, upper = np.minimum(x, y) - rng.random(n), np.maximum(x, y) + rng.random(n)
+        lower[rng.random(n) < 0.3], upper[rng.random(n) < 0.3] = -np.inf, np.inf
+        qdot = rng.normal(scale=50.0, size=n)
+        for v in (x, qdot):
+            if n and rng.random() < 0.3:
+                v[rng.integers(n)] = rng.choice(specials)
+        with np.errstate(invalid="ignore"):  # inf - inf: NaN, as the kernel gives it
+            want = np.minimum(np.maximum(x + qdot * 0.01, lower), upper)
+        np.testing.assert_array_equal(euler_step(x, qdot, 0.01, lower, upper), want)
+        assert same_values(x, y) == bool((x == y).all())
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        axes = np.flatnonzero(rng.random(3) < 0.6).astype(np.int64)
+        assert axes_distance(a, b, axes) == pytest.approx(
+            float(np.linalg.norm(a[axes] - b[axes])), rel=1e-15, abs=0.0)
+
+
+def test_a_target_of_the_wrong_shape_is_named(make_random_snake, random_q) -> None:
+    """A target function that returns vectors of another shape gets a TargetError that
+    says which shapes it must return."""
+    rng = np.random.default_rng(43)
+    robot = make_random_snake(rng, "xz", joints=5)
+    q = random_q(rng, robot, margin=0.05)
+    for method in ("exact", "hqp"):
+        controller = hk.Controller(robot, (), lambda t: (np.zeros(2), np.zeros(3)), method)
+        with pytest.raises(hk.TargetError, match=r"shape \(3,\), got shapes \(2,\), \(3,\)"):
+            controller.step(q, 0.0)
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_closing_in_equals_the_numpy_check(seed: int) -> None:
     """The compiled first-order check (a near pair below d_m closing in, or a step through
