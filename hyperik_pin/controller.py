@@ -407,8 +407,10 @@ class Controller:
                                        start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
+        start = time.perf_counter()
         bounds = self.joint_task.bounds(kin.q, s.dt)
-        (eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, near_clear, near_j, alpha) = stack_rows(
+        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
+         alpha) = stack_rows(
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, self.robot.segments.support,
@@ -416,13 +418,19 @@ class Controller:
             float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
             axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        n = self.robot.nv  # hqp: the levels as build_problem makes them
-        problem = StackProblem(bounds.lower, bounds.upper, (
-            Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
-            Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
-            self.robot.joint_names)
-        return (self.solver.solve(problem), bounds.lower, bounds.upper, state, target_pos,
-                bounds.activation, alpha, None)
+        # hqp: the levels as build_problem makes them, solved as they are stacked; the
+        # problem itself only when the compiled cascade hands over
+        solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
+            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower, bounds.upper,
+            ("obstacles", "pose"), start)
+        if solution is None:
+            n = self.robot.nv
+            solution = self.solver.solve_levels(StackProblem(bounds.lower, bounds.upper, (  # type: ignore[attr-defined]
+                Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
+                Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
+                self.robot.joint_names))
+        return (solution, bounds.lower, bounds.upper, state, target_pos, bounds.activation,
+                alpha, None)
 
     def _position_axes(self) -> np.ndarray:
         """The tip task's position axes as an int64 array, formed again only when the

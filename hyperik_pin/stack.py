@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .exceptions import SolverError
+
 FloatArray = NDArray[np.float64]
 
 
@@ -126,3 +128,56 @@ class StackProblem:
     @property
     def nv(self) -> int:
         return int(self.lower.shape[0])
+
+    def stacked(self, solver: str) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray,
+                                            FloatArray, FloatArray, FloatArray, np.ndarray,
+                                            FloatArray, FloatArray, tuple[str, ...]]:
+        """The levels stacked as the compiled solves read them, after checking every shape
+        (a clear error instead of reading past an array; indices are not checked):
+        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower, upper, names), float64
+        and contiguous, level k's equality rows ``eq_off[k]:eq_off[k + 1]`` and inequality
+        rows ``in_off[k]:in_off[k + 1]``.
+
+        Raises:
+            SolverError: A shape that does not match (``solver`` names the caller).
+        """
+        n = self.nv
+        if self.lower.shape != (n,) or np.shape(self.upper) != (n,):
+            raise SolverError(f"{solver}: bounds of shapes {np.shape(self.lower)}, "
+                              f"{np.shape(self.upper)}; expected ({n},)")
+        n_levels = len(self.levels)
+        eq_off = np.zeros(n_levels + 1, dtype=np.int64)
+        in_off = np.zeros(n_levels + 1, dtype=np.int64)
+        for k, level in enumerate(self.levels):
+            eq, ineq = level.equalities, level.inequalities
+            m, p = eq.matrix.shape[0], ineq.matrix.shape[0]
+            if not (eq.matrix.shape == (m, n) and eq.target.shape == eq.activation.shape == (m,)):
+                raise SolverError(f"{solver}: level {k} ({level.name!r}): equality shapes "
+                                  f"{np.shape(eq.matrix)}, {np.shape(eq.target)}, "
+                                  f"{np.shape(eq.activation)} do not match (m, {n}), (m,), (m,)")
+            if not (ineq.matrix.shape == (p, n) and ineq.lower.shape == ineq.upper.shape == (p,)):
+                raise SolverError(f"{solver}: level {k} ({level.name!r}): inequality shapes "
+                                  f"{np.shape(ineq.matrix)}, {np.shape(ineq.lower)}, "
+                                  f"{np.shape(ineq.upper)} do not match (p, {n}), (p,), (p,)")
+            eq_off[k + 1], in_off[k + 1] = eq_off[k] + m, in_off[k] + p
+        eq_a, eq_b, eq_w = _stacked([lv.equalities for lv in self.levels], n, int(eq_off[-1]),
+                                    ("matrix", "target", "activation"))
+        in_c, in_lo, in_hi = _stacked([lv.inequalities for lv in self.levels], n,
+                                      int(in_off[-1]), ("matrix", "lower", "upper"))
+        return (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,
+                np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64),
+                tuple(lv.name for lv in self.levels))
+
+
+def _stacked(parts: list, n: int, total: int, names: tuple[str, str, str]
+             ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The levels' (matrix, vector, vector) fields ``names`` stacked, as float64: (total, n),
+    (total,), (total,); the arrays themselves when one level has all the rows."""
+    if total == 0:
+        return np.zeros((0, n)), np.zeros(0), np.zeros(0)
+    full = [part for part in parts if getattr(part, names[0]).shape[0]]
+    if len(full) == 1:
+        out = tuple(getattr(full[0], name) for name in names)
+    else:
+        out = tuple(np.concatenate([getattr(part, name) for part in full]) for name in names)
+    return tuple(np.ascontiguousarray(x, dtype=np.float64) for x in out)  # type: ignore[return-value]

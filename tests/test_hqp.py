@@ -12,6 +12,7 @@ Hypothesis runs derandomized so that the suite is reproducible in CI.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -245,16 +246,100 @@ def assert_lexicographic(problem: StackProblem, solver: HierarchicalQPSolver,
 LEXICOGRAPHIC_SEEDS = range(40)
 
 
-@pytest.mark.parametrize("active_set", [True, False])
+SOLVER_MODES = {"compiled cascade": {}, "python cascade": {"compiled": False},
+                "backend only": {"active_set": False}}
+
+
+@pytest.mark.parametrize("mode", list(SOLVER_MODES))
 @pytest.mark.parametrize("parallel", [True, False])
 @pytest.mark.parametrize("seed", LEXICOGRAPHIC_SEEDS)
 def test_lexicographic_optimum_matches_daqp_reference(seed: int, parallel: bool,
-                                                      active_set: bool) -> None:
-    """The compiled active set (proxsuite where it does not settle), and proxsuite alone,
-    under test; reference by daqp (proxqp only where daqp reports failure)."""
+                                                      mode: str) -> None:
+    """The compiled cascade (the Python cascade where it hands over), the Python cascade
+    with the compiled active set (proxsuite where it does not settle), and proxsuite
+    alone, under test; reference by daqp (proxqp only where daqp reports failure)."""
     n = 5 + seed % 36
     assert_lexicographic(random_stack(seed, n, parallel=parallel),
-                         HierarchicalQPSolver(active_set=active_set), ("daqp", "proxqp"))
+                         HierarchicalQPSolver(**SOLVER_MODES[mode]), ("daqp", "proxqp"))
+
+
+def _memory_of(solver: HierarchicalQPSolver) -> dict[int, tuple[list, list, list]]:
+    return {slot: (m.q.tolist(), m.slack.tolist(), m.active_ids.tolist())
+            for slot, m in solver._memory.items()}
+
+
+def test_compiled_cascade_equals_the_python_cascade() -> None:
+    """The one-call cascade against the Python cascade it replaces, on the random stacks
+    (with and without conflicts, pushed past the bounds) and on each again after a drift
+    (the second solve starts from the first's memory): where it finishes, the same qdot,
+    the same report level by level and the same warm-start memory; where it hands over,
+    the Python cascade's result. Both outcomes occur."""
+    outcomes = {"solved": 0, "handed over": 0, "other path": 0}
+    for seed in range(130):
+        problem = random_stack(seed, 5 + seed % 36, conflicts=seed % 3 != 0,
+                               push=[3.0, 0.3][seed % 2], parallel=seed % 4 < 2)
+        if seed >= 120:  # a level of 20 violated rows: more than the active set takes
+            rng = np.random.default_rng(seed)
+            rows = rng.standard_normal((20, problem.nv))
+            problem = dataclasses.replace(problem, levels=(Level.from_inequalities(
+                "many", rows, np.full(20, 0.5), np.full(20, np.inf)), *problem.levels))
+        fast, plain = HierarchicalQPSolver(), HierarchicalQPSolver(compiled=False)
+        drift = dataclasses.replace(problem, upper=problem.upper * 0.9)
+        for tick in (problem, drift):
+            stacked = fast.solve_stacked(*tick.stacked("hqp"), 0.0)
+            outcomes["solved" if stacked is not None else "handed over"] += 1
+            got, want = fast.solve(tick), plain.solve(tick)
+            np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(got.saturated, want.saturated)
+            # not the iteration counts: at a degenerate vertex the active set's path (not
+            # its point) changes with the last bit of its inputs (numpy's and numba's BLAS)
+            for a, b in zip(got.levels, want.levels, strict=True):
+                assert (a.name, a.rows, a.active, a.rank, a.status) == \
+                    (b.name, b.rows, b.active, b.rank, b.status), seed
+                assert a.residual == pytest.approx(b.residual, abs=1e-12)
+                assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
+            if stacked is not None:
+                mine, theirs = _memory_of(fast), _memory_of(plain)
+                assert mine.keys() == theirs.keys()
+                # a level whose active set took another path may stop at another point of
+                # its (not unique) optimal set: the levels below then agree, its memory not
+                other_path = {slot for slot in mine if slot + 1 < len(got.levels)
+                              and got.levels[slot + 1].iterations
+                              != want.levels[slot + 1].iterations}
+                outcomes["other path"] += len(other_path)
+                for slot in mine.keys() - other_path:
+                    np.testing.assert_allclose(mine[slot][0], theirs[slot][0], atol=1e-12)
+                    np.testing.assert_allclose(mine[slot][1], theirs[slot][1], atol=1e-12)
+                    assert mine[slot][2] == theirs[slot][2], (seed, slot)
+    assert outcomes["solved"] > 50 and outcomes["handed over"] > 5, outcomes
+    assert outcomes["other path"] <= 3, outcomes
+
+
+def test_compiled_cascade_hands_over_what_python_must_judge() -> None:
+    """Rows hqp drops (zero activation, free rows), bad rows and inconsistent bounds go to
+    the Python cascade, which gives its errors and reports unchanged."""
+    problem = random_stack(3, 8)
+    solver = HierarchicalQPSolver()
+    level = problem.levels[0]
+    dropped = dataclasses.replace(problem, levels=(Level("free", EqualityRows.empty(8),
+                                                        InequalityRows(np.ones((1, 8)),
+                                                                       np.array([-np.inf]),
+                                                                       np.array([np.inf]))),
+                                                   *problem.levels[1:]))
+    crossed = dataclasses.replace(problem, lower=np.where(np.arange(8) == 2, 1.0, problem.lower),
+                                  upper=np.where(np.arange(8) == 2, 0.5, problem.upper))
+    for tick in (dropped, crossed):
+        assert solver.solve_stacked(*tick.stacked("hqp"), 0.0) is None
+        want = HierarchicalQPSolver(compiled=False).solve(tick)
+        np.testing.assert_allclose(solver.solve(tick).qdot, want.qdot, atol=1e-12)
+    assert HierarchicalQPSolver(compiled=False).solve(crossed).levels[0].status == "infeasible"
+    bad = dataclasses.replace(problem, levels=(dataclasses.replace(
+        level, equalities=EqualityRows(level.equalities.matrix * np.nan,
+                                       level.equalities.target,
+                                       level.equalities.activation)), *problem.levels[1:]))
+    if level.equalities.rows:
+        with pytest.raises(SolverError, match="non-finite"):
+            solver.solve(bad)
 
 
 @pytest.mark.parametrize("backends", [("daqp", "proxqp"), ("proxqp", "daqp")])

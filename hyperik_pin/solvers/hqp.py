@@ -99,6 +99,7 @@ from typing import Any
 
 import numpy as np
 
+from .._cascade import SOLVED, hqp_cascade
 from .._kernels import (
     JACOBI_ROWS,
     carried_rows,
@@ -221,6 +222,12 @@ class HierarchicalQPSolver(Solver):
             from a feasible start) when its objective has at most 16 rows (the minimum-norm
             level always); the backend solves the others and those where it does not
             settle. ``False``: the backend solves every QP.
+        compiled: With ``active_set``, first run the whole cascade in one compiled call
+            (:func:`hyperik_pin._cascade.hqp_cascade`: the same steps over the same
+            kernels); a tick where some level needs the backend, or whose rows the Python
+            checks must judge, is solved by the Python cascade from the start. The
+            compiled call's time is reported on the joint-limit level (the others get 0).
+            ``False``: the Python cascade every tick.
 
     Raises:
         UnknownBackendError: No backend of that name.
@@ -235,7 +242,7 @@ class HierarchicalQPSolver(Solver):
                  rank_tolerance: float = 1e-10, active_tolerance: float = 1e-7,
                  dual_tolerance: float = 1e-7,
                  backend_options: Mapping[str, Any] | None = None, strict: bool = False,
-                 active_set: bool = True) -> None:
+                 active_set: bool = True, compiled: bool = True) -> None:
         for label, value in (("tolerance", tolerance), ("rank_tolerance", rank_tolerance),
                              ("active_tolerance", active_tolerance),
                              ("dual_tolerance", dual_tolerance)):
@@ -256,6 +263,7 @@ class HierarchicalQPSolver(Solver):
         self.dual_tolerance = float(dual_tolerance)
         self.strict = strict
         self.use_active_set = bool(active_set)
+        self.compiled = bool(compiled)
         self.backend: QPBackend = make_backend(backend, eps_abs=self.qp_tolerance,
                                                regularization=self.regularization,
                                                options=backend_options)
@@ -304,6 +312,56 @@ class HierarchicalQPSolver(Solver):
 
     def solve(self, problem: StackProblem) -> Solution:
         """Solve one tick; see the module docstring for the cascade."""
+        if self.compiled and self.use_active_set:
+            start = time.perf_counter()
+            solution = self.solve_stacked(*problem.stacked(self.name), start)
+            if solution is not None:
+                return solution
+        return self.solve_levels(problem)
+
+    def solve_stacked(self, eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray,
+                      eq_off: np.ndarray, in_c: np.ndarray, in_lo: np.ndarray,
+                      in_hi: np.ndarray, in_off: np.ndarray, lower: np.ndarray,
+                      upper: np.ndarray, names: tuple[str, ...],
+                      start: float) -> Solution | None:
+        """The compiled cascade on levels already stacked (float64, contiguous, the layout
+        of :meth:`StackProblem.stacked`; shapes not checked here), named ``names``;
+        ``start`` is the ``time.perf_counter()`` the report's time counts from. ``None``
+        when it hands over (or ``compiled`` / ``active_set`` is off): then :meth:`solve`
+        the :class:`StackProblem`."""
+        if not (self.compiled and self.use_active_set):
+            return None
+        (code, qdot, figures, saturated, bound_counts, remembered, memory_q, memory_slack, ids,
+         id_off) = hqp_cascade(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower,
+                               upper, self.tolerance, self.rank_tolerance,
+                               self.active_tolerance, self.dual_tolerance)
+        if code != SOLVED:
+            return None
+        memory = self._memory
+        n_levels = len(names)
+        for slot in np.flatnonzero(remembered).tolist():
+            slack = (memory_slack[in_off[slot]:in_off[slot + 1]] if slot < n_levels
+                     else np.zeros(0))
+            memory[slot] = _SlotMemory(memory_q[slot], slack, ids[id_off[slot]:id_off[slot + 1]])
+        bound_rows = int(bound_counts[0])
+        reports = [LevelReport(JOINT_LIMITS, bound_rows, int(bound_counts[1]), 0, 0.0, 0.0, 0.0,
+                               "ok" if bound_rows else "empty", 0,
+                               time.perf_counter() - start)]
+        tol = self.tolerance
+        for name, (rows, rank, sigma_min, iterations, eq_residual, slack, active) in zip(
+                names, figures.tolist(), strict=True):
+            if rows == 0:
+                reports.append(LevelReport(name, 0, 0, 0, 0.0, 0.0, 0.0, "empty", 0, 0.0))
+                continue
+            status: LevelStatus = ("infeasible" if slack > tol
+                                   else "degraded" if eq_residual > tol else "ok")
+            reports.append(LevelReport(name, int(rows), int(active), int(rank), sigma_min, 0.0,
+                                       math.hypot(eq_residual, slack), status,
+                                       int(iterations), 0.0))
+        return Solution(qdot, tuple(reports), saturated)
+
+    def solve_levels(self, problem: StackProblem) -> Solution:
+        """:meth:`solve` by the Python cascade alone (see the module docstring)."""
         n = problem.nv
         lower = np.asarray(problem.lower, dtype=np.float64)
         upper = np.asarray(problem.upper, dtype=np.float64)

@@ -46,40 +46,6 @@ from .base import LevelReport, LevelStatus, Solution, Solver
 from .registry import register_solver
 
 
-def _check_shapes(problem: StackProblem, solver: str) -> None:
-    """Every array of the problem has the shape the compiled solve reads (it does not check
-    indices): a clear error instead of reading past an array."""
-    n = problem.nv
-    if problem.lower.shape != (n,) or np.shape(problem.upper) != (n,):
-        raise SolverError(f"{solver}: bounds of shapes {np.shape(problem.lower)}, "
-                          f"{np.shape(problem.upper)}; expected ({n},)")
-    for k, level in enumerate(problem.levels):
-        eq, ineq = level.equalities, level.inequalities
-        m, p = eq.matrix.shape[0], ineq.matrix.shape[0]
-        if not (eq.matrix.shape == (m, n) and eq.target.shape == eq.activation.shape == (m,)):
-            raise SolverError(f"{solver}: level {k} ({level.name!r}): equality shapes "
-                              f"{np.shape(eq.matrix)}, {np.shape(eq.target)}, "
-                              f"{np.shape(eq.activation)} do not match (m, {n}), (m,), (m,)")
-        if not (ineq.matrix.shape == (p, n) and ineq.lower.shape == ineq.upper.shape == (p,)):
-            raise SolverError(f"{solver}: level {k} ({level.name!r}): inequality shapes "
-                              f"{np.shape(ineq.matrix)}, {np.shape(ineq.lower)}, "
-                              f"{np.shape(ineq.upper)} do not match (p, {n}), (p,), (p,)")
-
-
-def _stacked(parts: list, n: int, total: int, names: tuple[str, str, str]
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The levels' (matrix, vector, vector) fields ``names`` stacked, as float64: (total, n),
-    (total,), (total,); the arrays themselves when one level has all the rows."""
-    if total == 0:
-        return np.zeros((0, n)), np.zeros(0), np.zeros(0)
-    full = [part for part in parts if getattr(part, names[0]).shape[0]]
-    if len(full) == 1:
-        out = tuple(getattr(full[0], name) for name in names)
-    else:
-        out = tuple(np.concatenate([getattr(part, name) for part in full]) for name in names)
-    return tuple(np.ascontiguousarray(x, dtype=np.float64) for x in out)  # type: ignore[return-value]
-
-
 def level_status(residual: float, target_norm: float, rows: int,
                  tolerance: float = 1e-6) -> LevelStatus:
     if rows == 0:
@@ -147,25 +113,7 @@ class RecursiveSolver(Solver):
         are held at their violated bound and the stack is solved again.
         """
         start = time.perf_counter()
-        levels = problem.levels
-        n = problem.nv
-        lower = np.asarray(problem.lower, dtype=np.float64)
-        upper = np.asarray(problem.upper, dtype=np.float64)
-        _check_shapes(problem, self.name)
-        n_levels = len(levels)
-        eq_off = np.zeros(n_levels + 1, dtype=np.int64)
-        in_off = np.zeros(n_levels + 1, dtype=np.int64)
-        eq_r = in_r = 0
-        for k, level in enumerate(levels):
-            eq_r += level.equalities.matrix.shape[0]
-            in_r += level.inequalities.matrix.shape[0]
-            eq_off[k + 1], in_off[k + 1] = eq_r, in_r
-        eq_a, eq_b, eq_w = _stacked([lv.equalities for lv in levels], n, eq_r,
-                                    ("matrix", "target", "activation"))
-        in_c, in_lo, in_hi = _stacked([lv.inequalities for lv in levels], n, in_r,
-                                      ("matrix", "lower", "upper"))
-        return self.solve_stacked(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower,
-                                  upper, tuple(lv.name for lv in levels), start)
+        return self.solve_stacked(*problem.stacked(self.name), start)
 
     def solve_stacked(self, eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray,
                       eq_off: np.ndarray, in_c: np.ndarray, in_lo: np.ndarray,
