@@ -683,6 +683,38 @@ def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, ran
     assert near > 0  # obstacles were within d_i: their rows were formed
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, random_q,
+                                                             seed: int) -> None:
+    """Closed-loop hqp runs with the cascade in one compiled call against the same runs
+    with the Python cascade (HierarchicalQPSolver(compiled=False)), planar and 3D, with and
+    without a floor: the same qdot and the same level statuses every tick."""
+    rng = np.random.default_rng(98_000 + seed)
+    robot = make_random_snake(rng, "xz" if seed % 2 == 0 else "3d")
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 6, seed % 2 == 0, seed < 2)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    start = kin.tip_position.copy()
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return start + np.array([0.2 * np.sin(t), 0.0, -0.2 * t]), np.array([0.2, 0.0, -0.2])
+
+    runs = []
+    for compiled in (True, False):
+        controller = hk.Controller(robot, obstacles, target, "hqp")
+        controller.solver.compiled = compiled
+        q, reports = q0.copy(), []
+        for k in range(60):
+            qdot, report = controller.step(q, 0.01 * k)
+            reports.append((qdot, report.level_status, report.clearance_infeasible))
+            q = controller.integrate(q, qdot)
+        runs.append(reports)
+    for (qa, sa, ia), (qb, sb, ib) in zip(*runs, strict=True):
+        np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-9)
+        assert sa == sb and ia == ib
+
+
 def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -> None:
     """Settings the compiled rows do not form take build_problem."""
     rng = np.random.default_rng(96_000)
