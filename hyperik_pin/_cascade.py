@@ -7,7 +7,7 @@ primal active set (:func:`hyperik_pin._kernels.least_squares_active_set`), else 
 a backend; then the minimum-norm level the same way. :func:`hqp_cascade` is that cascade,
 written once over the same kernels, for the case where no backend is needed: every level
 settles in closed form or by the active set. It returns ``HANDED_OVER`` as soon as one
-does not (a level whose objective has more than ``JACOBI_ROWS`` rows, an active set that
+does not (a level whose objective has more than ``ACTIVE_SET_ROWS`` rows, an active set that
 does not settle) or the input is one the Python cascade must judge (bad rows, rows that
 ``hqp`` drops, inconsistent or infinite bounds), and the solver then runs the Python
 cascade from the start. Both paths are tested against each other.
@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from ._kernels import (
-    JACOBI_ROWS,
+    ACTIVE_SET_ROWS,
     _dot,
     carried_rows,
     check_level_rows,
@@ -222,7 +222,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
                 q, slack = x, np.zeros(p)
                 remembered[k], memory_q[k] = True, q
             else:
-                if m + p > JACOBI_ROWS:
+                if m + p > ACTIVE_SET_ROWS:
                     return HANDED_OVER, id_parts
                 nvar = nz + p
                 az = a @ z_basis

@@ -283,9 +283,12 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
 
 
 #: Rows up to which the small SVDs are one-sided Jacobi rotations (a few sweeps of the
-#: rows, no LAPACK call: 3.4 against 5.5 µs at 2 x 50, 30 against 38 µs at 12 x 50 on
-#: these machines); above it, or if the rotations do not settle, LAPACK's gesdd.
-JACOBI_ROWS = 16
+#: rows, no LAPACK call); above it, or if the rotations do not settle, LAPACK's gesdd.
+#: Measured on these machines (random rows, some graded over 1e-4): rotations take 2.5
+#: against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50, about the same at 8 x 50, and
+#: lose from there (45-57 against 39-42 µs at 12 x 50; a QR preconditioning did not
+#: change that).
+JACOBI_ROWS = 8
 
 
 @njit(cache=True, error_model="numpy")
@@ -1126,6 +1129,13 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for j in range(n):
             x[j] += coeff * vt[k, j]
     return x
+
+
+#: ``hqp`` tries a level's QP with :func:`least_squares_active_set` only when its
+#: objective has at most this many rows (the minimum-norm level always): each step solves
+#: a least squares of that many rows, and above it the backend's QP is cheaper (at 200
+#: joints and 100 obstacles, a level's slacks made it 4.6 ms a level).
+ACTIVE_SET_ROWS = 16
 
 
 @njit(cache=True)

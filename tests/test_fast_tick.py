@@ -386,8 +386,11 @@ def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, see
     assert got.levels[0].iterations > solved  # joints were saturated and levels solved again
     np.testing.assert_array_equal(got.saturated, want.saturated)
     for a, b in zip(got.levels, want.levels, strict=True):
-        assert (a.name, a.rows, a.active, a.rank, a.status, a.iterations) == (
-            b.name, b.rows, b.active, b.rank, b.status, b.iterations)
+        assert (a.name, a.rows, a.active, a.rank, a.status) == (
+            b.name, b.rows, b.active, b.rank, b.status)
+        # the pass count may differ by one where a joint ends within rounding of its bound
+        # (the SVDs differ in the last bits: Jacobi rotations or another LAPACK build)
+        assert abs(a.iterations - b.iterations) <= 1
         assert a.residual == pytest.approx(b.residual, abs=1e-9)
         assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
         assert a.damping == pytest.approx(b.damping, abs=1e-12)
@@ -748,7 +751,7 @@ def test_small_svd_equals_lapack(seed: int) -> None:
 
     rng = np.random.default_rng(97_000 + seed)
     for _ in range(100):
-        m = int(rng.integers(1, JACOBI_ROWS + 1))
+        m = int(rng.integers(1, 2 * JACOBI_ROWS + 1))  # the rotations, then LAPACK
         n = int(rng.integers(m, 60))
         a = rng.normal(size=(m, n)) * np.logspace(0, -rng.uniform(0, 8), m)[:, None]
         kind = rng.integers(3)

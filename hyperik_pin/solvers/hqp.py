@@ -63,7 +63,7 @@ Numerics and speed:
   solved by a primal active set in one compiled call
   (:func:`hyperik_pin._kernels.least_squares_active_set`: minimum-norm steps from a
   feasible start, a KKT check before it is accepted) when its objective has at most
-  :data:`~hyperik_pin._kernels.JACOBI_ROWS` rows (always for the minimum-norm level, a
+  :data:`~hyperik_pin._kernels.ACTIVE_SET_ROWS` rows (always for the minimum-norm level, a
   projection); it hands over to the backend when it does not settle;
 * the backend solves a QP in :math:`(z, w)` on a *working set* of the carried
   constraints: those the closed-form step violates and those that bound at this level
@@ -101,7 +101,7 @@ import numpy as np
 
 from .._cascade import SOLVED, hqp_cascade
 from .._kernels import (
-    JACOBI_ROWS,
+    ACTIVE_SET_ROWS,
     carried_rows,
     check_level_rows,
     complement_basis,
@@ -604,7 +604,7 @@ class _Cascade:
         compiled primal active set (:func:`hyperik_pin._kernels.least_squares_active_set`)
         from ``start`` (which keeps every row); ``None`` when it does not settle (or is
         switched off), and the QP solves the level instead."""
-        if not self.solver.use_active_set or (not identity and g.shape[0] > JACOBI_ROWS):
+        if not self.solver.use_active_set or (not identity and g.shape[0] > ACTIVE_SET_ROWS):
             # many rows in the objective (a level's slacks): each step's SVD would cost more
             # than the backend's QP (at 200 joints and 100 obstacles, 4.6 ms a level)
             return None
