@@ -12,6 +12,7 @@ from typing import Literal
 
 import numpy as np
 
+from ._cascade import SOLVED, hqp_tick
 from ._kernels import (
     all_finite,
     any_below_floor,
@@ -407,30 +408,44 @@ class Controller:
                                        start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
+        joints, solver = self.joint_task, self.solver
+        limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
         start = time.perf_counter()
-        bounds = self.joint_task.bounds(kin.q, s.dt)
-        (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
-         alpha) = stack_rows(
+        (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
+         remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(
+            kin.q, lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
+            float(s.dt), float(joints.gain), joints.activation == "smooth",
+            obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
+            pairs.clearance, state.clearance, state.critical_link, state.link_point,
+            state.normal, kin.joint_jacobian, self.robot.segments.support,
+            task.critical_distance, task.influence_distance, task.safety_distance,
+            float(task.gain), float(task.damper_gain), kin.tip_jacobian(), axes,
+            kin.tip_position, target_pos, target_vel, float(pose.gain), solver.tolerance,
+            solver.rank_tolerance, solver.active_tolerance, solver.dual_tolerance,
+            solver.compiled and solver.use_active_set)
+        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+        names = ("obstacles", "pose")
+        if code == SOLVED:
+            solution = solver.cascade_solution(qdot, figures, saturated, bound_counts,
+                                               remembered, memory_q, memory_slack, ids, id_off,
+                                               in_off, names, start)
+            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
+                    bool(closing))
+        # the Python cascade (the compiled one handed over, or is switched off), on the
+        # levels as build_problem makes them
+        (eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, _, _, _) = stack_rows(
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
             float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
             axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
-        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        # hqp: the levels as build_problem makes them, solved as they are stacked; the
-        # problem itself only when the compiled cascade hands over
-        solution = self.solver.solve_stacked(  # type: ignore[attr-defined]
-            eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds.lower, bounds.upper,
-            ("obstacles", "pose"), start)
-        if solution is None:
-            n = self.robot.nv
-            solution = self.solver.solve_levels(StackProblem(bounds.lower, bounds.upper, (  # type: ignore[attr-defined]
-                Level("obstacles", EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
-                Level("pose", EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
-                self.robot.joint_names))
-        return (solution, bounds.lower, bounds.upper, state, target_pos, bounds.activation,
-                alpha, None)
+        n = self.robot.nv
+        solution = solver.solve_levels(StackProblem(bounds[0], bounds[1], (
+            Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
+            Level(names[1], EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
+            self.robot.joint_names))
+        return solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None
 
     def _position_axes(self) -> np.ndarray:
         """The tip task's position axes as an int64 array, formed again only when the

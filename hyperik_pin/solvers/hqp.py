@@ -337,6 +337,18 @@ class HierarchicalQPSolver(Solver):
                                self.active_tolerance, self.dual_tolerance)
         if code != SOLVED:
             return None
+        return self.cascade_solution(qdot, figures, saturated, bound_counts, remembered,
+                                     memory_q, memory_slack, ids, id_off, in_off, names, start)
+
+    def cascade_solution(self, qdot: np.ndarray, figures: np.ndarray, saturated: np.ndarray,
+                         bound_counts: np.ndarray, remembered: np.ndarray,
+                         memory_q: np.ndarray, memory_slack: np.ndarray, ids: np.ndarray,
+                         id_off: np.ndarray, in_off: np.ndarray, names: tuple[str, ...],
+                         start: float) -> Solution:
+        """The :class:`Solution` of a finished :func:`hyperik_pin._cascade.hqp_cascade`
+        (its outputs, the levels' inequality offsets and names), with its warm-start memory
+        kept for the next tick; ``start`` is the ``time.perf_counter()`` the report's time
+        counts from."""
         memory = self._memory
         n_levels = len(names)
         for slot in np.flatnonzero(remembered).tolist():
