@@ -686,16 +686,25 @@ def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, ran
     assert near > 0  # obstacles were within d_i: their rows were formed
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(5))
 def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, random_q,
+                                                             monkeypatch: pytest.MonkeyPatch,
                                                              seed: int) -> None:
     """Closed-loop hqp runs with the cascade in one compiled call against the same runs
     with the Python cascade (HierarchicalQPSolver(compiled=False)), planar and 3D, with and
-    without a floor: the same qdot and the same level statuses every tick."""
+    without a floor, and crowded (more damper rows than the active set takes, so that
+    ticks are handed over): the same qdot and the same level statuses every tick."""
+    from hyperik_pin.solvers.hqp import HierarchicalQPSolver
+
     rng = np.random.default_rng(98_000 + seed)
-    robot = make_random_snake(rng, "xz" if seed % 2 == 0 else "3d")
+    crowded = seed == 4
+    robot = make_random_snake(rng, "xz" if seed % 2 == 0 else "3d", 20 if crowded else None)
     q0 = random_q(rng, robot, margin=0.05)
-    obstacles = _world(rng, robot, q0, 6, seed % 2 == 0, seed < 2)
+    obstacles = _world(rng, robot, q0, 30 if crowded else 6, seed % 2 == 0, seed < 2)
+    handed = []
+    plain_levels = HierarchicalQPSolver.solve_levels
+    monkeypatch.setattr(HierarchicalQPSolver, "solve_levels", lambda self, problem: (
+        handed.append(self.compiled), plain_levels(self, problem))[1])
     kin = Kinematics(robot)
     kin.update(q0)
     start = kin.tip_position.copy()
@@ -716,6 +725,9 @@ def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, 
     for (qa, sa, ia), (qb, sb, ib) in zip(*runs, strict=True):
         np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-9)
         assert sa == sb and ia == ib
+    assert handed.count(False) == 60  # the reference: the Python cascade every tick
+    if crowded:
+        assert handed.count(True) > 0  # the compiled run handed ticks over
 
 
 def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -> None:
