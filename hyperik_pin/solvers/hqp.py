@@ -95,7 +95,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -152,9 +152,9 @@ class _Carried:
     ids: IntArray  # (k,)
 
 
-@dataclass(frozen=True)
-class _SlotMemory:
-    """What one slot of the cascade keeps from the previous tick, for warm starts."""
+class _SlotMemory(NamedTuple):
+    """What one slot of the cascade keeps from the previous tick, for warm starts (a
+    named tuple: it is made for every level of every tick)."""
 
     q: FloatArray  # solution in joint space, (n,)
     slack: FloatArray  # slack of the level's own rows, (p,)
@@ -351,10 +351,12 @@ class HierarchicalQPSolver(Solver):
         counts from."""
         memory = self._memory
         n_levels = len(names)
-        for slot in np.flatnonzero(remembered).tolist():
-            slack = (memory_slack[in_off[slot]:in_off[slot + 1]] if slot < n_levels
-                     else np.zeros(0))
-            memory[slot] = _SlotMemory(memory_q[slot], slack, ids[id_off[slot]:id_off[slot + 1]])
+        rows, at = in_off.tolist(), id_off.tolist()
+        for slot, kept in enumerate(remembered.tolist()):
+            if kept:
+                slack = (memory_slack[rows[slot]:rows[slot + 1]] if slot < n_levels
+                         else memory_slack[:0])
+                memory[slot] = _SlotMemory(memory_q[slot], slack, ids[at[slot]:at[slot + 1]])
         bound_rows = int(bound_counts[0])
         reports = [LevelReport(JOINT_LIMITS, bound_rows, int(bound_counts[1]), 0, 0.0, 0.0, 0.0,
                                "ok" if bound_rows else "empty", 0,
