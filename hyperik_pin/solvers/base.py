@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -13,9 +13,9 @@ from ..stack import FloatArray, StackProblem
 LevelStatus = Literal["ok", "empty", "degraded", "infeasible", "failed"]
 
 
-@dataclass(frozen=True)
-class LevelReport:
-    """Diagnostics of one priority level after a solve.
+class LevelReport(NamedTuple):
+    """Diagnostics of one priority level after a solve (a named tuple of scalars: a few
+    are made every control tick).
 
     Attributes:
         name: Level name (``"joint_limits"`` for the bounds, then the stack's levels).
