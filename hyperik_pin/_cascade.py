@@ -53,7 +53,7 @@ def _eliminate(rows: np.ndarray, basis: np.ndarray, r: int, rank_tolerance: floa
         return r
     projected = rows - (rows @ basis[:r].T) @ basis[:r] if r else rows.copy()
     _, s, vt = thin_svd(np.ascontiguousarray(projected))
-    threshold = rank_tolerance * max(1.0, np.linalg.norm(rows))
+    threshold = rank_tolerance * max(1.0, float(np.linalg.norm(rows)))
     for i in range(s.shape[0]):
         if s[i] > threshold:
             if r == basis.shape[0]:
@@ -201,7 +201,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
             projected = a - (a @ basis[:r].T) @ basis[:r] if r else a.copy()
             u_svd, s_svd, vt_svd = thin_svd(np.ascontiguousarray(projected))
             sigma_min = s_svd[s_svd.shape[0] - 1]
-            threshold = rank_tolerance * max(1.0, np.linalg.norm(a))
+            threshold = rank_tolerance * max(1.0, float(np.linalg.norm(a)))
             for i in range(s_svd.shape[0]):
                 rank += s_svd[i] > threshold
             new_rows = np.ascontiguousarray(vt_svd[:rank])

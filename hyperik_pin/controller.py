@@ -8,7 +8,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -28,6 +28,8 @@ from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState
 from .solvers import Solution, get_solver
+from .solvers.hqp import HierarchicalQPSolver
+from .solvers.recursive import RecursiveSolver
 from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
 from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
 from .tasks.obstacle_avoidance import NearPairs
@@ -257,8 +259,10 @@ class Controller:
                   and type(self.joint_task) is JointLimitTask and task.activation == "smooth"
                   and s.joint_centering == "off" and s.posture_gain == 0.0)
         if self.method in INEQUALITY_METHODS:  # hqp: the per-link dampers, the tip
-            return common and task.rows == "per_link"
+            return (common and task.rows == "per_link"
+                    and isinstance(self.solver, HierarchicalQPSolver))
         return (common and self.method in GUARDED_METHODS
+                and isinstance(self.solver, RecursiveSolver)
                 and task.combine == "stack" and task.rows == "per_obstacle"
                 and (not s.obstacle_guard or (
                     type(guard) is ObstacleAvoidanceTask and guard.rows == "per_link"
@@ -388,7 +392,7 @@ class Controller:
         axes = self._position_axes()
         s = self.settings
         if not self.uses_inequalities:
-            joints, solver = self.joint_task, self.solver
+            joints, solver = self.joint_task, cast(RecursiveSolver, self.solver)
             limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
             start = time.perf_counter()
             qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts = recursive_tick(
@@ -408,7 +412,7 @@ class Controller:
                                        start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
-        joints, solver = self.joint_task, self.solver
+        joints, qp = self.joint_task, cast(HierarchicalQPSolver, self.solver)
         limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
         start = time.perf_counter()
         (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
@@ -420,13 +424,13 @@ class Controller:
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
             float(task.gain), float(task.damper_gain), kin.tip_jacobian(), axes,
-            kin.tip_position, target_pos, target_vel, float(pose.gain), solver.tolerance,
-            solver.rank_tolerance, solver.active_tolerance, solver.dual_tolerance,
-            solver.compiled and solver.use_active_set)
+            kin.tip_position, target_pos, target_vel, float(pose.gain), qp.tolerance,
+            qp.rank_tolerance, qp.active_tolerance, qp.dual_tolerance,
+            qp.compiled and qp.use_active_set)
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
         names = ("obstacles", "pose")
         if code == SOLVED:
-            solution = solver.cascade_solution(qdot, figures, saturated, bound_counts,
+            solution = qp.cascade_solution(qdot, figures, saturated, bound_counts,
                                                remembered, memory_q, memory_slack, ids, id_off,
                                                in_off, names, start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
@@ -441,7 +445,7 @@ class Controller:
             float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
             axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
         n = self.robot.nv
-        solution = solver.solve_levels(StackProblem(bounds[0], bounds[1], (
+        solution = qp.solve_levels(StackProblem(bounds[0], bounds[1], (
             Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
             Level(names[1], EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
             self.robot.joint_names))
