@@ -8,7 +8,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -388,62 +388,50 @@ class Controller:
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
         obs, links = pairs.within(self._within)
-        task, pose = self.obstacle_task, self.pose_task
-        axes = self._position_axes()
-        s = self.settings
-        if not self.uses_inequalities:
-            joints, solver = self.joint_task, cast(RecursiveSolver, self.solver)
-            limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
-            start = time.perf_counter()
-            qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts = recursive_tick(
-                kin.q, lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
-                float(s.dt), float(joints.gain), joints.activation == "smooth",
-                obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
-                pairs.clearance, state.clearance, state.critical_link, state.link_point,
-                state.normal, kin.joint_jacobian, self.robot.segments.support,
-                task.critical_distance, task.influence_distance, task.safety_distance,
-                float(task.gain), float(task.damper_gain), bool(s.obstacle_guard),
-                kin.tip_jacobian(), axes, kin.tip_position, target_pos, target_vel,
-                float(pose.gain), solver.variant == "exact", solver.weighted, solver.epsilon,
-                solver.max_damping, solver.max_saturation_passes, solver.max_inequality_passes,
-                solver.inequality_tolerance)
-            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-            solution = solver.solution(qdot, figures, saturated, counts, ("obstacles", "pose"),
-                                       start)
-            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
-                    bool(counts[3]))
-        joints, qp = self.joint_task, cast(HierarchicalQPSolver, self.solver)
+        task, pose, joints, s = self.obstacle_task, self.pose_task, self.joint_task, self.settings
         limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
-        start = time.perf_counter()
-        (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
-         remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(
+        # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
+        limits: tuple[Any, ...] = (
             kin.q, lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
-            float(s.dt), float(joints.gain), joints.activation == "smooth",
+            float(s.dt), float(joints.gain), joints.activation == "smooth")
+        near: tuple[Any, ...] = (
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, self.robot.segments.support,
             task.critical_distance, task.influence_distance, task.safety_distance,
-            float(task.gain), float(task.damper_gain), kin.tip_jacobian(), axes,
-            kin.tip_position, target_pos, target_vel, float(pose.gain), qp.tolerance,
-            qp.rank_tolerance, qp.active_tolerance, qp.dual_tolerance,
-            qp.compiled and qp.use_active_set)
-        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+            float(task.gain), float(task.damper_gain))
+        tip: tuple[Any, ...] = (kin.tip_jacobian(), self._position_axes(), kin.tip_position,
+                                target_pos, target_vel, float(pose.gain))
         names = ("obstacles", "pose")
+        start = time.perf_counter()
+        if not self.uses_inequalities:
+            solver = cast(RecursiveSolver, self.solver)
+            # (mypy does not count the arguments of the groups' unpacking)
+            qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts = recursive_tick(  # type: ignore[call-arg]
+                *limits, *near, bool(s.obstacle_guard), *tip, solver.variant == "exact",
+                solver.weighted, solver.epsilon, solver.max_damping,
+                solver.max_saturation_passes, solver.max_inequality_passes,
+                solver.inequality_tolerance)
+            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+            solution = solver.solution(qdot, figures, saturated, counts, names, start)
+            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
+                    bool(counts[3]))
+        qp = cast(HierarchicalQPSolver, self.solver)
+        (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
+         remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(  # type: ignore[call-arg]
+            *limits, *near, *tip, qp.tolerance, qp.rank_tolerance, qp.active_tolerance,
+            qp.dual_tolerance, qp.compiled and qp.use_active_set)
+        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
         if code == SOLVED:
-            solution = qp.cascade_solution(qdot, figures, saturated, bound_counts,
-                                               remembered, memory_q, memory_slack, ids, id_off,
-                                               in_off, names, start)
+            solution = qp.cascade_solution(qdot, figures, saturated, bound_counts, remembered,
+                                           memory_q, memory_slack, ids, id_off, in_off, names,
+                                           start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(closing))
         # the Python cascade (the compiled one handed over, or is switched off), on the
         # levels as build_problem makes them
-        (eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, _, _, _) = stack_rows(
-            obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
-            pairs.clearance, state.clearance, state.critical_link, state.link_point,
-            state.normal, kin.joint_jacobian, self.robot.segments.support,
-            task.critical_distance, task.influence_distance, task.safety_distance,
-            float(task.gain), float(task.damper_gain), False, True, kin.tip_jacobian(),
-            axes, kin.tip_position, target_pos, target_vel, float(pose.gain))
+        eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, _, _, _ = stack_rows(  # type: ignore[call-arg]
+            *near, False, True, *tip)
         n = self.robot.nv
         solution = qp.solve_levels(StackProblem(bounds[0], bounds[1], (
             Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
