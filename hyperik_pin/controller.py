@@ -29,7 +29,7 @@ from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState
 from .solvers import Solution, get_solver
 from .solvers.hqp import HierarchicalQPSolver
-from .solvers.recursive import RecursiveSolver
+from .solvers.recursive import ExactSolver, RecursiveSolver, SuccessiveSolver
 from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
 from .tasks import JointLimitTask, ObstacleAvoidanceTask, PoseTask
 from .tasks.obstacle_avoidance import NearPairs
@@ -208,10 +208,6 @@ class Controller:
         self.solver = get_solver(method, **options)
         self.kinematics = Kinematics(robot)
         self.distances = DistanceEngine(obstacles, robot.segments.radius)
-        di = np.array([o.influence_distance for o in obstacles])
-        # the engine's own array when they agree: PairDistances.within then skips comparing
-        self._within = (self.distances.influence
-                        if np.array_equal(di, self.distances.influence) else di)
         self.locked = (np.zeros(robot.nv, dtype=bool) if locked_joints is None
                        else np.asarray(locked_joints, dtype=bool))
         self.joint_task = JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
@@ -250,19 +246,23 @@ class Controller:
         ``exact`` and ``successive`` stacked per-obstacle escape rows with the smooth
         activation and the guard's per-link rows of the same obstacles (or no guard), for
         ``hqp`` per-link dampers. The rows are those of :meth:`build_problem` (tested),
-        formed without its task objects; ``exact`` and ``successive`` solve them stacked.
-        Any other setting, or ``use_compiled_rows = False``, takes :meth:`build_problem`.
+        formed without its task objects, and solved in the same call by the library's own
+        solvers (``ExactSolver``, ``SuccessiveSolver``, ``HierarchicalQPSolver``; not a
+        subclass, whose ``solve`` may differ). Any other setting or solver, or
+        ``use_compiled_rows = False``, takes :meth:`build_problem` and ``solver.solve``.
         """
         s, task, guard = self.settings, self.obstacle_task, self.obstacle_guard_task
         common = (self.use_compiled_rows and type(self.pose_task) is PoseTask
                   and self.pose_task.orientation is None and type(task) is ObstacleAvoidanceTask
                   and type(self.joint_task) is JointLimitTask and task.activation == "smooth"
                   and s.joint_centering == "off" and s.posture_gain == 0.0)
+        # the library's own solvers only: the compiled calls do what their solve does, and
+        # a subclass may do something else
         if self.method in INEQUALITY_METHODS:  # hqp: the per-link dampers, the tip
             return (common and task.rows == "per_link"
-                    and isinstance(self.solver, HierarchicalQPSolver))
+                    and type(self.solver) is HierarchicalQPSolver)
         return (common and self.method in GUARDED_METHODS
-                and isinstance(self.solver, RecursiveSolver)
+                and type(self.solver) in (ExactSolver, SuccessiveSolver)
                 and task.combine == "stack" and task.rows == "per_obstacle"
                 and (not s.obstacle_guard or (
                     type(guard) is ObstacleAvoidanceTask and guard.rows == "per_link"
@@ -387,8 +387,12 @@ class Controller:
         kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
-        obs, links = pairs.within(self._within)
         task, pose, joints, s = self.obstacle_task, self.pose_task, self.joint_task, self.settings
+        # the task's influence distances, as they are now; the engine's own array when they
+        # agree, so that PairDistances.within takes its near list without comparing
+        influence, engine = task.influence_distance, self.distances.influence
+        obs, links = pairs.within(engine if influence.shape == engine.shape
+                                  and same_values(influence, engine) else influence)
         limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
         # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
         limits: tuple[Any, ...] = (

@@ -13,6 +13,8 @@ and worlds.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -728,6 +730,72 @@ def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, 
     assert handed.count(False) == 60  # the reference: the Python cascade every tick
     if crowded:
         assert handed.count(True) > 0  # the compiled run handed ticks over
+    else:
+        assert handed.count(True) < 30  # and compiled most of them
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_compiled_tick_follows_a_replaced_obstacle_task(make_random_snake, random_q,
+                                                        method: str) -> None:
+    """An obstacle task replaced after construction (a smaller influence distance than the
+    obstacles'): the compiled tick takes its near pairs from the task as it is now, the
+    same qdot as build_problem's tick."""
+    rng = np.random.default_rng(99_000)
+    robot = make_random_snake(rng, "xz", joints=10)
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 6, True, False)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    start = kin.tip_position.copy()
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return start + np.array([0.2 * t, 0.0, -0.2 * t]), np.array([0.2, 0.0, -0.2])
+
+    runs = []
+    for compiled in (True, False):
+        controller = hk.Controller(robot, obstacles, target, method)
+        task = controller.obstacle_task
+        smaller = dataclasses.replace(task, influence_distance=0.5 * (task.influence_distance
+                                                                      + task.critical_distance))
+        controller.obstacle_task = smaller
+        controller.obstacle_guard_task = dataclasses.replace(
+            controller.obstacle_guard_task, influence_distance=smaller.influence_distance)
+        controller.use_compiled_rows = compiled
+        assert controller.compiled_rows is compiled
+        q, qdots = q0.copy(), []
+        for k in range(30):
+            qdot, _ = controller.step(q, 0.01 * k)
+            qdots.append(qdot)
+            q = controller.integrate(q, qdot)
+        runs.append(qdots)
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_a_solver_subclass_is_called(make_random_snake, random_q) -> None:
+    """A subclass of the library's solvers may solve differently: the controller calls its
+    solve instead of the compiled call."""
+    from hyperik_pin.solvers.hqp import HierarchicalQPSolver
+    from hyperik_pin.solvers.recursive import ExactSolver
+
+    rng = np.random.default_rng(99_100)
+    robot = make_random_snake(rng, "xz", joints=6)
+    q = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q, 2, True)
+    calls: list[str] = []
+    for method, base in (("exact", ExactSolver), ("hqp", HierarchicalQPSolver)):
+
+        class Counting(base):  # type: ignore[valid-type, misc]
+            def solve(self, problem):  # type: ignore[no-untyped-def]
+                calls.append(self.name)
+                return super().solve(problem)
+
+        controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)),
+                                   method)
+        controller.solver = Counting()
+        assert not controller.compiled_rows
+        controller.step(q, 0.0)
+        assert calls.count(method) == 1, method
 
 
 def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -> None:

@@ -130,7 +130,8 @@ class RecursiveSolver(Solver):
 
     def solution(self, qdot: np.ndarray, figures: np.ndarray, saturated: np.ndarray,
                  counts: np.ndarray, names: tuple[str, ...], start: float) -> Solution:
-        """The :class:`Solution` of a compiled solve: ``figures`` (K, 9) and ``counts``
+        """The :class:`Solution` of a compiled solve (the joint-limit level's time is the
+        whole call's, from ``start``; the others' 0): ``figures`` (K, 9) and ``counts``
         (saturation passes, joints at a bound, finite bounds, ...) as
         :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
         elapsed = time.perf_counter() - start
