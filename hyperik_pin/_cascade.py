@@ -353,13 +353,12 @@ def hqp_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
              obstacle_gain: float, damper_gain: float, tip_jacobian: np.ndarray,
              axes: np.ndarray, tip: np.ndarray, target_position: np.ndarray,
              target_velocity: np.ndarray, pose_gain: float, tolerance: float,
-             rank_tolerance: float, active_tolerance: float, dual_tolerance: float,
-             cascade: bool):  # type: ignore[no-untyped-def]
+             rank_tolerance: float, active_tolerance: float,
+             dual_tolerance: float):  # type: ignore[no-untyped-def]
     """The solve of one ``hqp`` tick with the default tasks, in one call:
     :func:`hyperik_pin._kernels.joint_bounds`, :func:`hyperik_pin._kernels.stack_rows`
-    (the near pairs' dampers, the tip), :func:`hqp_cascade` (unless ``cascade`` is
-    False: then only the rows), and :func:`hyperik_pin._kernels.closing_in` on the
-    result.
+    (the near pairs' dampers, the tip), :func:`hqp_cascade`, and
+    :func:`hyperik_pin._kernels.closing_in` on the result.
 
     Returns:
         (code, qdot, the bounds' lower, upper and activation as rows of (3, n), each
@@ -369,30 +368,18 @@ def hqp_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
         When ``code`` is :data:`HANDED_OVER` only the bounds, the activations and the near
         pairs mean anything.
     """
-    lower, upper, activation = joint_bounds(q, lower_limit, upper_limit, middle, band, limited,
-                                            locked, max_velocity, dt, limit_gain, smooth)
+    bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
+                          max_velocity, dt, limit_gain, smooth)
     (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
      alpha) = stack_rows(near_obs, near_links, point_index, pair_points, pair_normals,
                          pair_clearance, clearance, critical_link, link_point, normal,
                          joint_jacobian, support, critical, influence, safety, obstacle_gain,
                          damper_gain, False, True, tip_jacobian, axes, tip, target_position,
                          target_velocity, pose_gain)
-    if cascade:
-        (code, qdot, figures, saturated, bound_counts, remembered, memory_q, memory_slack, ids,
-         id_off) = hqp_cascade(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower,
-                               upper, tolerance, rank_tolerance, active_tolerance,
-                               dual_tolerance)
-    else:  # the rows only: the caller's Python cascade solves
-        n_levels = eq_off.shape[0] - 1
-        code, qdot = HANDED_OVER, np.zeros(q.shape[0])
-        figures, saturated = np.zeros((n_levels, 7)), np.zeros(q.shape[0], dtype=np.bool_)
-        bound_counts, remembered = np.zeros(2, dtype=np.int64), np.zeros(n_levels + 1, dtype=np.bool_)
-        memory_q, memory_slack = np.zeros((n_levels + 1, q.shape[0])), np.zeros(0)
-        ids, id_off = np.zeros(0, dtype=np.int64), np.zeros(n_levels + 2, dtype=np.int64)
-    n = q.shape[0]
-    bounds = np.empty((3, n))
-    for i in range(n):
-        bounds[0, i], bounds[1, i], bounds[2, i] = lower[i], upper[i], activation[i]
+    (code, qdot, figures, saturated, bound_counts, remembered, memory_q, memory_slack, ids,
+     id_off) = hqp_cascade(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, bounds[0],
+                           bounds[1], tolerance, rank_tolerance, active_tolerance,
+                           dual_tolerance)
     infeasible = code == SOLVED and closing_in(near_clear, near_j, near_obs, critical, qdot,
                                                dt)
     return (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,

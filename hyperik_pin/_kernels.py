@@ -651,7 +651,7 @@ def _cap(q: float, limit: float, dt: float, toward: float) -> float:
 def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
                  middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
                  max_velocity: float, dt: float, gain: float, smooth: bool
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> np.ndarray:
     """Velocity bounds and activations of :meth:`hyperik_pin.tasks.JointLimitTask.bounds`.
 
     Args:
@@ -661,12 +661,10 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
         limited, locked: Joints with limits; joints held at zero velocity.
 
     Returns:
-        (lower, upper, activation), shapes (n,).
+        The bounds' lower, upper and activation as the rows of one (3, n) table.
     """
     n = q.shape[0]
-    lower = np.empty(n)
-    upper = np.empty(n)
-    activation = np.empty(n)
+    table = np.empty((3, n))
     for i in range(n):
         h_up = h_lo = 0.0
         if limited[i]:
@@ -689,8 +687,8 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
             lo = hi = meet
         if locked[i]:
             lo = hi = 0.0
-        lower[i], upper[i], activation[i] = lo, hi, max(h_up, h_lo)
-    return lower, upper, activation
+        table[0, i], table[1, i], table[2, i] = lo, hi, max(h_up, h_lo)
+    return table
 
 
 @njit(cache=True)
@@ -1049,8 +1047,8 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
         ``figures`` (K, 9) of :func:`level_figures`; joints at a bound (n,); and ``counts``: saturation
         passes, joints at a bound, finite bounds, and 1 if :func:`closing_in`).
     """
-    lower, upper, activation = joint_bounds(q, lower_limit, upper_limit, middle, band, limited,
-                                            locked, max_velocity, dt, limit_gain, smooth)
+    bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
+                          max_velocity, dt, limit_gain, smooth)
     (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
      alpha) = stack_rows(near_obs, near_links, point_index, pair_points, pair_normals,
                          pair_clearance, clearance, critical_link, link_point, normal,
@@ -1059,13 +1057,9 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                          target_velocity, pose_gain)
     (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
      n_sat, finite) = solve_recursive(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,
-                                      lower, upper, exact, weighted, epsilon, max_damping,
-                                      max_saturation_passes, max_inequality_passes,
-                                      inequality_tolerance)
-    n = q.shape[0]
-    bounds = np.empty((3, n))
-    for i in range(n):
-        bounds[0, i], bounds[1, i], bounds[2, i] = lower[i], upper[i], activation[i]
+                                      bounds[0], bounds[1], exact, weighted, epsilon,
+                                      max_damping, max_saturation_passes,
+                                      max_inequality_passes, inequality_tolerance)
     figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
                             slack)
     infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)

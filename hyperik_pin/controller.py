@@ -19,6 +19,7 @@ from ._kernels import (
     axes_distance,
     closing_in,
     euler_step,
+    joint_bounds,
     recursive_tick,
     same_values,
     stack_rows,
@@ -421,21 +422,25 @@ class Controller:
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
         qp = cast(HierarchicalQPSolver, self.solver)
-        (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
-         remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(  # type: ignore[call-arg]
-            *limits, *near, *tip, qp.tolerance, qp.rank_tolerance, qp.active_tolerance,
-            qp.dual_tolerance, qp.compiled and qp.use_active_set)
-        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        if code == SOLVED:
-            solution = qp.cascade_solution(qdot, figures, saturated, bound_counts, remembered,
-                                           memory_q, memory_slack, ids, id_off, in_off, names,
-                                           start)
-            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
-                    bool(closing))
+        if qp.compiled and qp.use_active_set:
+            (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
+             remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(  # type: ignore[call-arg]
+                *limits, *near, *tip, qp.tolerance, qp.rank_tolerance, qp.active_tolerance,
+                qp.dual_tolerance)
+            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+            if code == SOLVED:
+                solution = qp.cascade_solution(qdot, figures, saturated, bound_counts,
+                                               remembered, memory_q, memory_slack, ids, id_off,
+                                               in_off, names, start)
+                return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
+                        bool(closing))
+        else:
+            bounds = joint_bounds(*limits)
         # the Python cascade (the compiled one handed over, or is switched off), on the
         # levels as build_problem makes them
-        eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, _, _, _ = stack_rows(  # type: ignore[call-arg]
+        eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, near_clear, near_j, alpha = stack_rows(  # type: ignore[call-arg]
             *near, False, True, *tip)
+        self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
         n = self.robot.nv
         solution = qp.solve_levels(StackProblem(bounds[0], bounds[1], (
             Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),

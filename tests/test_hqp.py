@@ -337,9 +337,9 @@ def test_compiled_cascade_hands_over_what_python_must_judge() -> None:
         level, equalities=EqualityRows(level.equalities.matrix * np.nan,
                                        level.equalities.target,
                                        level.equalities.activation)), *problem.levels[1:]))
-    if level.equalities.rows:
-        with pytest.raises(SolverError, match="non-finite"):
-            solver.solve(bad)
+    assert level.equalities.rows  # so that the NaN rows are there
+    with pytest.raises(SolverError, match="non-finite"):
+        solver.solve(bad)
 
 
 @pytest.mark.parametrize("backends", [("daqp", "proxqp"), ("proxqp", "daqp")])
