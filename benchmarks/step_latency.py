@@ -9,7 +9,8 @@ posture, this times the whole tick of :class:`hyperik_pin.Controller`,
 i.e. kinematics, distances, the three levels, the solve and the Euler step, while the tip
 target moves on a small circle. In the same run, pink's ``solve_ik`` on the same URDF
 (tip position task, posture task, pink's default configuration and velocity limits, no
-obstacles) is timed the same way: ``set_target`` + ``solve_ik`` + ``integrate_inplace``.
+obstacles) is timed the same way: the target's evaluation (which our ``step`` makes too) +
+``set_target`` + ``solve_ik`` + ``integrate_inplace``.
 
 Each configuration runs ``--warmup`` ticks that are not timed, then ``--ticks`` timed
 ticks; the figures are the median and the 99th percentile of ``time.perf_counter`` around
@@ -257,7 +258,7 @@ class OurRunner(Runner):
 
 
 class PinkRunner(Runner):
-    """pink's ``set_target`` + ``solve_ik`` + ``integrate_inplace`` on the same URDF, loaded
+    """pink's target + ``set_target`` + ``solve_ik`` + ``integrate_inplace`` on the same URDF, loaded
     by Pinocchio; joint 1's ±1e6 rad URDF limits go to pink as they are (pink's
     ConfigurationLimit keeps the joint, with bounds it never reaches)."""
 
@@ -282,10 +283,13 @@ class PinkRunner(Runner):
 
     def tick(self) -> tuple[float, float, float]:
         configuration = self.configuration
+        # the tip error before the tick, outside the timing (a sanity figure, not pink's work)
         position, _ = self.target(self.k * DT)
         tip_error = float(np.linalg.norm(configuration.get_transform_frame_to_world("tip").translation
                                          - position))
         begin = time.perf_counter()
+        # the target is evaluated inside the tick, as our Controller.step evaluates it
+        position, _ = self.target(self.k * DT)
         self.goal.translation = position
         self.tip_task.set_target(self.goal)
         velocity = self.pink.solve_ik(configuration, self.tasks, DT, solver=self.solver)
@@ -307,7 +311,7 @@ def interleave(runners: Sequence[Runner], ticks: int, warmup: int, rounds: int) 
 
 # ------------------------------------------------------------------------ output
 def print_table(rows: Sequence[Row], ticks: int, solver: str) -> None:
-    print(f"tick = step + integrate, {ticks} ticks; pink: solve_ik ({solver}) + integrate_inplace; [µs]; "
+    print(f"tick = step + integrate, {ticks} ticks; pink: target + solve_ik ({solver}) + integrate_inplace; [µs]; "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
     header = (f"{'joints':>6} {'obst':>5} {'method':>10} {'median':>9} {'p99':>9} "
               f"{'pink med':>9} {'pink p99':>9} {'ours/pink':>9}")

@@ -32,33 +32,14 @@ def _offset(cx: float, cy: float, cz: float, a: np.ndarray, v: np.ndarray, inv_v
 
 
 @njit(cache=True)
-def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
-                 starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
-                 influence: np.ndarray, closed: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                            np.ndarray, np.ndarray, np.ndarray]:
-    """Clearance of every (sphere, capsule link) pair and the critical points of the pairs
-    that need them.
-
-    Args:
-        centers, radii: The S spheres, shapes (S, 3), (S,) [m].
-        link_radius: The L links' radii, shape (L,) [m].
-        starts, ends: The links' axis segments, shapes (L, 3) [m].
-        excluded: Pairs that never count, shape (S, L) (their clearance is still formed).
-        influence: Each sphere's influence distance d_i, shape (S,) [m].
-        closed: Spheres whose points are wanted, shape (S,).
-
-    Returns:
-        ``clear`` (S, L): :math:`|c - a - t v| - R - r` with :math:`t` the clamped
-        projection of the centre on the segment; and, for the pairs of ``closed`` spheres
-        that are not excluded and lie within d_i or at their sphere's minimum (ties
-        included), in row-major order: sphere row, link, unit normal (from the sphere to
-        the link; +z for a centre on the axis), link point and sphere point, shapes (m,),
-        (m,), (m, 3), (m, 3), (m, 3); then ``near`` (S, L), the pairs of ``closed``
-        spheres within d_i that are not excluded, and ``index`` (S, L), each pair's row in
-        those outputs (-1: no points); then each closed sphere's critical link as
-        :func:`critical_pairs` picks it, its first nearest (-1 for the others).
-    """
+def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
+                       starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
+                       influence: np.ndarray, closed: np.ndarray, clear: np.ndarray,
+                       rows: np.ndarray, links: np.ndarray, normals: np.ndarray,
+                       link_points: np.ndarray, sphere_points: np.ndarray, near: np.ndarray,
+                       index: np.ndarray, critical: np.ndarray) -> int:
+    """:func:`sphere_pairs` into the caller's arrays (the per-pair ones at capacity S·L):
+    returns m, the pairs with points."""
     n_s, n_l = centers.shape[0], starts.shape[0]
     a = np.empty((3, n_l))
     v = np.empty((3, n_l))
@@ -68,23 +49,15 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             a[c, i] = starts[i, c]
             v[c, i] = ends[i, c] - starts[i, c]
         inv_vv[i] = 1.0 / max(v[0, i] ** 2 + v[1, i] ** 2 + v[2, i] ** 2, _EPS)
-    clear = np.empty((n_s, n_l))
     for s in range(n_s):
         cx, cy, cz = centers[s, 0], centers[s, 1], centers[s, 2]
         big_r = radii[s]
         for i in range(n_l):
             ox, oy, oz = _offset(cx, cy, cz, a, v, inv_vv, i)
             clear[s, i] = math.sqrt(ox * ox + oy * oy + oz * oz) - big_r - link_radius[i]
-    # outputs at capacity S·L, returned as views of their first m rows: measured, a
-    # counting pass to allocate exactly m costs more (3 µs of 36 at 100 x 50) than it saves
-    rows = np.empty(n_s * n_l, dtype=np.int64)
-    links = np.empty(n_s * n_l, dtype=np.int64)
-    normals = np.empty((n_s * n_l, 3))
-    link_points = np.empty((n_s * n_l, 3))
-    sphere_points = np.empty((n_s * n_l, 3))
-    near = np.zeros((n_s, n_l), dtype=np.bool_)
-    index = np.full((n_s, n_l), -1, dtype=np.int64)
-    critical = np.full(n_s, -1, dtype=np.int64)
+    near[:] = False
+    index[:] = -1
+    critical[:] = -1
     m = 0
     for s in range(n_s):
         if not closed[s] or n_l == 0:
@@ -126,6 +99,52 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             sphere_points[m, 1] = centers[s, 1] + big_r * ny
             sphere_points[m, 2] = centers[s, 2] + big_r * nz
             m += 1
+    return m
+
+
+@njit(cache=True)
+def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
+                 starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
+                 influence: np.ndarray, closed: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                            np.ndarray, np.ndarray, np.ndarray]:
+    """Clearance of every (sphere, capsule link) pair and the critical points of the pairs
+    that need them.
+
+    Args:
+        centers, radii: The S spheres, shapes (S, 3), (S,) [m].
+        link_radius: The L links' radii, shape (L,) [m].
+        starts, ends: The links' axis segments, shapes (L, 3) [m].
+        excluded: Pairs that never count, shape (S, L) (their clearance is still formed).
+        influence: Each sphere's influence distance d_i, shape (S,) [m].
+        closed: Spheres whose points are wanted, shape (S,).
+
+    Returns:
+        ``clear`` (S, L): :math:`|c - a - t v| - R - r` with :math:`t` the clamped
+        projection of the centre on the segment; and, for the pairs of ``closed`` spheres
+        that are not excluded and lie within d_i or at their sphere's minimum (ties
+        included), in row-major order: sphere row, link, unit normal (from the sphere to
+        the link; +z for a centre on the axis), link point and sphere point, shapes (m,),
+        (m,), (m, 3), (m, 3), (m, 3); then ``near`` (S, L), the pairs of ``closed``
+        spheres within d_i that are not excluded, and ``index`` (S, L), each pair's row in
+        those outputs (-1: no points); then each closed sphere's critical link as
+        :func:`critical_pairs` picks it, its first nearest (-1 for the others).
+    """
+    n_s, n_l = centers.shape[0], starts.shape[0]
+    # outputs at capacity S·L, returned as views of their first m rows: measured, a
+    # counting pass to allocate exactly m costs more (3 µs of 36 at 100 x 50) than it saves
+    clear = np.empty((n_s, n_l))
+    rows = np.empty(n_s * n_l, dtype=np.int64)
+    links = np.empty(n_s * n_l, dtype=np.int64)
+    normals = np.empty((n_s * n_l, 3))
+    link_points = np.empty((n_s * n_l, 3))
+    sphere_points = np.empty((n_s * n_l, 3))
+    near = np.empty((n_s, n_l), dtype=np.bool_)
+    index = np.empty((n_s, n_l), dtype=np.int64)
+    critical = np.empty(n_s, dtype=np.int64)
+    m = _sphere_pairs_into(centers, radii, link_radius, starts, ends, excluded, influence,
+                           closed, clear, rows, links, normals, link_points, sphere_points,
+                           near, index, critical)
     return (clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m], near,
             index, critical)
 
@@ -133,40 +152,44 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
 @njit(cache=True)
 def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
                  starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
-                 influence: np.ndarray, any_excluded: bool
-                 ):  # type: ignore[no-untyped-def]
+                 influence: np.ndarray, any_excluded: bool, clear: np.ndarray,
+                 normals: np.ndarray, link_points: np.ndarray, sphere_points: np.ndarray,
+                 near: np.ndarray, index: np.ndarray, critical: np.ndarray,
+                 near_obs: np.ndarray, near_links: np.ndarray, best: np.ndarray,
+                 link: np.ndarray, p_link: np.ndarray, p_obs: np.ndarray, normal: np.ndarray
+                 ) -> tuple[int, int]:
     """A world of spheres only (every one closed-form, in the engine's order): the pair
     table of :func:`sphere_pairs` with the excluded pairs at ``inf``, the near pairs listed
     (row-major) and every sphere's critical pair gathered (:func:`critical_points`), in one
     call (``DistanceEngine.state``).
 
-    Returns:
-        (clear, normals, link points, sphere points, near, index, critical link hint,
-        near spheres, near links, then per sphere: clearance, critical link, link point,
-        sphere point, normal).
+    The outputs are the caller's arrays (a compiled function's returned arrays cost about
+    as much each as the whole pair scan of a small world): ``clear``, ``near``, ``index``
+    (S, L); ``normals``, ``link_points``, ``sphere_points`` (S·L, 3), of which the first m
+    rows are the pairs'; ``critical`` (S,), the critical link hint; ``near_obs``,
+    ``near_links`` (S·L,), of which the first m_near are the near pairs; per sphere,
+    ``best`` (S,) its clearance, ``link`` (S,) its critical link, ``p_link``, ``p_obs``,
+    ``normal`` (S, 3) its pair. Returns (m, m_near).
     """
     closed = np.ones(centers.shape[0], dtype=np.bool_)
-    clear, rows, links, normals, link_points, sphere_points, near, index, critical = \
-        sphere_pairs(centers, radii, link_radius, starts, ends, excluded, influence, closed)
+    rows = np.empty(clear.size, dtype=np.int64)
+    links = np.empty(clear.size, dtype=np.int64)
+    m = _sphere_pairs_into(centers, radii, link_radius, starts, ends, excluded, influence,
+                           closed, clear, rows, links, normals, link_points, sphere_points,
+                           near, index, critical)
     if any_excluded:
         for k in range(clear.shape[0]):
             for i in range(clear.shape[1]):
                 if excluded[k, i]:
                     clear[k, i] = np.inf
-    m = 0
-    for r in range(rows.shape[0]):
-        m += near[rows[r], links[r]]
-    near_obs = np.empty(m, dtype=np.int64)
-    near_links = np.empty(m, dtype=np.int64)
     j = 0
-    for r in range(rows.shape[0]):
+    for r in range(m):
         if near[rows[r], links[r]]:
             near_obs[j], near_links[j] = rows[r], links[r]
             j += 1
-    best, link, p_link, p_obs, normal = critical_points(critical, clear, index, link_points,
-                                                        sphere_points, normals)
-    return (clear, normals, link_points, sphere_points, near, index, critical, near_obs,
-            near_links, best, link, p_link, p_obs, normal)
+    _critical_points_into(critical, clear, index, link_points, sphere_points, normals, best,
+                          link, p_link, p_obs, normal)
+    return m, j
 
 
 @njit(cache=True)
@@ -587,9 +610,12 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
 
 # ------------------------------------------------------------------ kinematics
 @njit(cache=True)
-def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
-                    end_maps: np.ndarray, seg_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    r"""Link segments of a planar chain (:class:`hyperik_pin.kinematics.PlanarSegments`).
+def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
+                      end_maps: np.ndarray, seg_index: np.ndarray, tip_maps: np.ndarray,
+                      tip_joint: int, starts: np.ndarray, ends: np.ndarray, tip: np.ndarray
+                      ) -> None:
+    r"""Link segments and a tip point of a planar chain
+    (:class:`hyperik_pin.kinematics.PlanarSegments`), into the caller's arrays.
 
     With :math:`\theta = \mathrm{cumsum}(q)`, a vector fixed to joint k's frame is
     :math:`x_0 + \sin\theta_k\,x_1 + (1 - \cos\theta_k)\,x_2` in the world.
@@ -600,9 +626,9 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
         steps: The three vectors (3, n - 1, 3) of each joint's offset from the previous one.
         start_maps, end_maps: The three vectors (3, L, 3) of each segment's end points.
         seg_index: Joint index (0-based) of each segment, shape (L,).
-
-    Returns:
-        (starts, ends), shapes (L, 3) [m].
+        tip_maps, tip_joint: The three vectors (3, 3) of a point fixed to joint
+            ``tip_joint`` (0-based; -1: none).
+        starts, ends, tip: The outputs, shapes (L, 3), (L, 3), (3,) [m].
     """
     n = q.shape[0]
     sin = np.empty(n)
@@ -621,8 +647,6 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
             origins[k, i] = origins[k - 1, i] + (steps[0, k - 1, i] + s * steps[1, k - 1, i]
                                                  + v * steps[2, k - 1, i])
     n_seg = seg_index.shape[0]
-    starts = np.empty((n_seg, 3))
-    ends = np.empty((n_seg, 3))
     for j in range(n_seg):
         k = seg_index[j]
         s, v = sin[k], vers[k]
@@ -631,6 +655,22 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
                                             + v * start_maps[2, j, i])
             ends[j, i] = origins[k, i] + (end_maps[0, j, i] + s * end_maps[1, j, i]
                                           + v * end_maps[2, j, i])
+    if tip_joint >= 0:
+        s, v = sin[tip_joint], vers[tip_joint]
+        for i in range(3):
+            tip[i] = origins[tip_joint, i] + (tip_maps[0, i] + s * tip_maps[1, i]
+                                              + v * tip_maps[2, i])
+
+
+@njit(cache=True)
+def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
+                    end_maps: np.ndarray, seg_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`planar_kinematics` without the tip: (starts, ends), shapes (L, 3) [m]."""
+    n_seg = seg_index.shape[0]
+    starts = np.empty((n_seg, 3))
+    ends = np.empty((n_seg, 3))
+    planar_kinematics(q, base, steps, start_maps, end_maps, seg_index, np.zeros((3, 3)), -1,
+                      starts, ends, np.zeros(3))
     return starts, ends
 
 
@@ -692,6 +732,23 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
 
 
 @njit(cache=True)
+def _critical_points_into(first: np.ndarray, clearance: np.ndarray, point_index: np.ndarray,
+                          link_points: np.ndarray, obstacle_points: np.ndarray,
+                          normals: np.ndarray, best: np.ndarray, link: np.ndarray,
+                          p_link: np.ndarray, p_obs: np.ndarray, normal: np.ndarray) -> None:
+    """:func:`critical_points` into the caller's arrays."""
+    for k in range(clearance.shape[0]):
+        j = first[k]
+        best[k] = clearance[k, j]
+        link[k] = j if math.isfinite(best[k]) else -1
+        row = point_index[k, j]
+        for c in range(3):
+            p_link[k, c] = link_points[row, c] if row >= 0 else 0.0
+            p_obs[k, c] = obstacle_points[row, c] if row >= 0 else 0.0
+            normal[k, c] = normals[row, c] if row >= 0 else 0.0
+
+
+@njit(cache=True)
 def critical_points(first: np.ndarray, clearance: np.ndarray, point_index: np.ndarray,
                     link_points: np.ndarray, obstacle_points: np.ndarray, normals: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -700,19 +757,11 @@ def critical_points(first: np.ndarray, clearance: np.ndarray, point_index: np.nd
     n_obs = clearance.shape[0]
     best = np.empty(n_obs)
     link = np.empty(n_obs, dtype=np.int64)
-    p_link = np.zeros((n_obs, 3))
-    p_obs = np.zeros((n_obs, 3))
-    normal = np.zeros((n_obs, 3))
-    for k in range(n_obs):
-        j = first[k]
-        best[k] = clearance[k, j]
-        link[k] = j if math.isfinite(best[k]) else -1
-        row = point_index[k, j]
-        if row >= 0:
-            for c in range(3):
-                p_link[k, c] = link_points[row, c]
-                p_obs[k, c] = obstacle_points[row, c]
-                normal[k, c] = normals[row, c]
+    p_link = np.empty((n_obs, 3))
+    p_obs = np.empty((n_obs, 3))
+    normal = np.empty((n_obs, 3))
+    _critical_points_into(first, clearance, point_index, link_points, obstacle_points, normals,
+                          best, link, p_link, p_obs, normal)
     return best, link, p_link, p_obs, normal
 
 
@@ -1035,17 +1084,22 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                    target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float,
                    exact: bool, weighted: bool, epsilon: float, max_damping: float,
                    max_saturation_passes: int, max_inequality_passes: int,
-                   inequality_tolerance: float):  # type: ignore[no-untyped-def]
+                   inequality_tolerance: float, out_qdot: np.ndarray, out_bounds: np.ndarray,
+                   out_alpha: np.ndarray, out_saturated: np.ndarray, out_near_clear: np.ndarray,
+                   out_near_j: np.ndarray, out_figures: np.ndarray, out_counts: np.ndarray
+                   ) -> None:
     r"""The solve of one tick of ``exact`` or ``successive`` with the default tasks, in one
     call: :func:`joint_bounds`, :func:`stack_rows` (escape rows, the guard's dampers if
     ``guard``, the tip), :func:`solve_recursive`, and the first-order check of
     ``Controller._clearance_infeasible`` on the result.
 
-    Returns:
-        (qdot (n,); the bounds' lower, upper and activation as rows of (3, n); each
-        obstacle's activation (O,); the near pairs' clearance (m,) and J_d (m, n);
-        ``figures`` (K, 9) of :func:`level_figures`; joints at a bound (n,); and ``counts``: saturation
-        passes, joints at a bound, finite bounds, and 1 if :func:`closing_in`).
+    The results go to the caller's arrays (a compiled function's returned arrays cost about
+    a microsecond each): ``out_qdot`` (n,); ``out_bounds`` (3, n), the bounds' lower, upper
+    and activation; ``out_alpha`` (O,), each obstacle's activation; ``out_near_clear`` and
+    ``out_near_j``, of which the first m rows (m near pairs) are their clearance and J_d
+    (m, n); ``out_figures`` (2, 9) of :func:`level_figures`; ``out_saturated`` (n,), the
+    joints at a bound; and ``out_counts`` (4,): saturation passes, joints at a bound, finite
+    bounds, and 1 if :func:`closing_in`.
     """
     bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
                           max_velocity, dt, limit_gain, smooth)
@@ -1063,8 +1117,14 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
                             slack)
     infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)
-    counts = np.array([passes, n_sat, finite, infeasible], dtype=np.int64)
-    return qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts
+    out_qdot[:] = qdot
+    out_bounds[:] = bounds
+    out_alpha[:] = alpha
+    out_saturated[:] = saturated
+    out_near_clear[:near_clear.shape[0]] = near_clear
+    out_near_j[:near_j.shape[0]] = near_j
+    out_figures[:] = figures
+    out_counts[0], out_counts[1], out_counts[2], out_counts[3] = passes, n_sat, finite, infeasible
 
 
 # ------------------------------------------------------------------ hierarchical QP

@@ -8,7 +8,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, cast
+from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 
@@ -143,6 +143,37 @@ SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_com
             "activation_projector": ("full", "weighted")}
 
 
+class _Workspace(NamedTuple):
+    """Arrays the compiled tick writes and the controller reads in the same tick:
+    the near pairs' clearance (room,) and J_d (room, n), the levels' figures (2, 9) and the
+    counts (4,) of :func:`hyperik_pin._kernels.recursive_tick`."""
+
+    near_clear: FloatArray
+    near_j: FloatArray
+    figures: FloatArray
+    counts: np.ndarray
+
+
+class _FixedInputs(NamedTuple):
+    """The compiled tick's inputs that follow the tasks and the settings they were formed
+    from: the joint bounds' after q, the obstacles' after the joint Jacobians, the tip
+    task's axes and gain."""
+
+    joint_task: JointLimitTask
+    obstacle_task: ObstacleAvoidanceTask
+    pose_task: PoseTask
+    settings: ControllerSettings
+    limits: tuple[Any, ...]
+    obstacles: tuple[Any, ...]
+    axes: np.ndarray
+    pose_gain: float
+
+
+#: ``Controller._near`` when the last solve's near pairs are in the workspace.
+_NEAR_IN_WORKSPACE = NearPairs(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                               np.zeros(0), np.zeros((0, 0)))
+
+
 @dataclass(frozen=True)
 class TickReport:
     """Everything measured in one tick (SPEC §7).
@@ -235,6 +266,9 @@ class Controller:
         #: :meth:`step` may form its rows in one compiled call (see :attr:`compiled_rows`);
         #: ``False`` makes every tick take :meth:`build_problem`.
         self.use_compiled_rows = True
+        self._work: _Workspace | None = None
+        self._fixed: _FixedInputs | None = None
+        self._near_of: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64),) * 2
         self._axes_of: tuple[int, ...] | None = None
         self._axes = np.zeros(0, dtype=np.int64)
 
@@ -388,37 +422,41 @@ class Controller:
         kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
-        task, pose, joints, s = self.obstacle_task, self.pose_task, self.joint_task, self.settings
+        task, s = self.obstacle_task, self.settings
         # the task's influence distances, as they are now; the engine's own array when they
         # agree, so that PairDistances.within takes its near list without comparing
         influence, engine = task.influence_distance, self.distances.influence
         obs, links = pairs.within(engine if influence.shape == engine.shape
                                   and same_values(influence, engine) else influence)
-        limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
+        fixed = self._fixed_inputs()
         # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
-        limits: tuple[Any, ...] = (
-            kin.q, lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
-            float(s.dt), float(joints.gain), joints.activation == "smooth")
+        limits: tuple[Any, ...] = (kin.q, *fixed.limits)
         near: tuple[Any, ...] = (
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
-            state.normal, kin.joint_jacobian, self.robot.segments.support,
-            task.critical_distance, task.influence_distance, task.safety_distance,
-            float(task.gain), float(task.damper_gain))
-        tip: tuple[Any, ...] = (kin.tip_jacobian(), self._position_axes(), kin.tip_position,
-                                target_pos, target_vel, float(pose.gain))
+            state.normal, kin.joint_jacobian, *fixed.obstacles)
+        tip: tuple[Any, ...] = (kin.tip_jacobian(), fixed.axes, kin.tip_position, target_pos,
+                                target_vel, fixed.pose_gain)
         names = ("obstacles", "pose")
         start = time.perf_counter()
         if not self.uses_inequalities:
             solver = cast(RecursiveSolver, self.solver)
+            n, empty = self.robot.nv, np.empty
+            # fresh arrays for what the tick hands out, the workspace for the rest
+            qdot, bounds = empty(n), empty((3, n))
+            alpha, saturated = empty(len(self.obstacles)), empty(n, dtype=np.bool_)
+            work = self._workspace(obs.size)
             # (mypy does not count the arguments of the groups' unpacking)
-            qdot, bounds, alpha, near_clear, near_j, figures, saturated, counts = recursive_tick(  # type: ignore[call-arg]
+            recursive_tick(  # type: ignore[call-arg]
                 *limits, *near, bool(s.obstacle_guard), *tip, solver.variant == "exact",
                 solver.weighted, solver.epsilon, solver.max_damping,
                 solver.max_saturation_passes, solver.max_inequality_passes,
-                solver.inequality_tolerance)
-            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-            solution = solver.solution(qdot, figures, saturated, counts, names, start)
+                solver.inequality_tolerance, qdot, bounds, alpha, saturated, work.near_clear,
+                work.near_j, work.figures, work.counts)
+            self._near = _NEAR_IN_WORKSPACE if obs.size else None
+            self._near_of = (obs, links)
+            counts = work.counts
+            solution = solver.solution(qdot, work.figures, saturated, counts, names, start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
         qp = cast(HierarchicalQPSolver, self.solver)
@@ -447,6 +485,45 @@ class Controller:
             Level(names[1], EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
             self.robot.joint_names))
         return solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None
+
+    def _workspace(self, pairs: int) -> _Workspace:
+        """The compiled tick's workspace, with room for ``pairs`` near pairs."""
+        work = self._work
+        if work is None or work.near_clear.shape[0] < pairs:
+            room = max(pairs, 2 * (0 if work is None else work.near_clear.shape[0]), 16)
+            work = self._work = _Workspace(np.empty(room), np.empty((room, self.robot.nv)),
+                                           np.empty((2, 9)), np.empty(4, dtype=np.int64))
+        return work
+
+    def _predicted(self) -> NearPairs | None:
+        """The near pairs of the last solve with their J_d (:meth:`_near_pairs`), for the
+        first-order check; the compiled tick leaves them in its workspace."""
+        if self._near is not _NEAR_IN_WORKSPACE:
+            return self._near
+        assert self._work is not None
+        obs, links = self._near_of
+        m = obs.shape[0]
+        return NearPairs(obs, links, self._work.near_clear[:m].copy(),
+                         self._work.near_j[:m].copy())
+
+    def _fixed_inputs(self) -> _FixedInputs:
+        """The compiled tick's inputs that change only with the tasks or the settings
+        (frozen dataclasses: formed again when one of them is replaced)."""
+        fixed = self._fixed
+        if (fixed is not None and fixed.joint_task is self.joint_task
+                and fixed.obstacle_task is self.obstacle_task
+                and fixed.pose_task is self.pose_task and fixed.settings is self.settings):
+            return fixed
+        joints, task, pose = self.joint_task, self.obstacle_task, self.pose_task
+        limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
+        fixed = self._fixed = _FixedInputs(
+            joints, task, pose, self.settings,
+            (lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
+             float(self.settings.dt), float(joints.gain), joints.activation == "smooth"),
+            (self.robot.segments.support, task.critical_distance, task.influence_distance,
+             task.safety_distance, float(task.gain), float(task.damper_gain)),
+            self._position_axes(), float(pose.gain))
+        return fixed
 
     def _position_axes(self) -> np.ndarray:
         """The tip task's position axes as an int64 array, formed again only when the
@@ -477,16 +554,17 @@ class Controller:
             statuses = {name: "failed" for name in statuses}
             checked = None
         self.last_state = state
-        tip = self.kinematics.tip_position.copy()
+        # Kinematics.update replaces its tip position, and every tick has its own state:
+        # the report takes them as they are
+        tip = self.kinematics.tip_position
         err = axes_distance(target_pos, tip, self._position_axes())
-        predicted = self._near
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
                                                          state, lower, upper)
         infeasible = not landed_clear or (
             checked if checked is not None and scale == 1.0
-            else self._clearance_infeasible(predicted, qdot))
+            else self._clearance_infeasible(self._predicted(), qdot))
         if scale < 1.0:
             below = [r.name for r in solution.levels]
             for name in below[below.index("obstacles") + 1:] if "obstacles" in below else below:
@@ -495,8 +573,8 @@ class Controller:
         if infeasible:
             statuses["obstacles"] = "infeasible"
         elapsed = time.perf_counter() - start
-        return qdot, TickReport(t, tip, target_pos.copy(), err, state.clearance.copy(),
-                                state.critical_link.copy(), h, alpha, solution, elapsed,
+        return qdot, TickReport(t, tip, target_pos.copy(), err, state.clearance,
+                                state.critical_link, h, alpha, solution, elapsed,
                                 infeasible, statuses, scale)
 
     def _land(self, q: FloatArray, qdot: FloatArray) -> tuple[FloatArray, ObstacleState]:

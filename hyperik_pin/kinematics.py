@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import planar_segments
+from ._kernels import planar_kinematics, planar_segments
 from ._kernels import reduced_jacobians as _reduced_jacobians
 from .model import RobotModel
 from .stack import FloatArray
@@ -115,7 +115,8 @@ class PlanarSegments:
     """
 
     def __init__(self, chain: SerialChainFK, seg_index: np.ndarray, start_local: FloatArray,
-                 end_local: FloatArray) -> None:
+                 end_local: FloatArray, tip_joint: int = -1,
+                 tip_local: FloatArray | None = None) -> None:
         r1 = chain.placement[0, :3, :3]
         maps = np.stack([r1, r1 @ chain.skew[0], r1 @ chain.skew2[0]])  # (3, 3, 3)
         self.base = chain.placement[0, :3, 3].copy()
@@ -123,10 +124,22 @@ class PlanarSegments:
         self.starts = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, start_local))
         self.ends = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, end_local))
         self.seg_index = np.ascontiguousarray(seg_index, dtype=np.int64)
+        #: The tip: its joint (0-based, -1: none) and its point's three vectors (3, 3).
+        self.tip_joint = int(tip_joint)
+        self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
+                                                  else np.asarray(tip_local, dtype=float)))
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
         return planar_segments(q, self.base, self.steps, self.starts, self.ends, self.seg_index)
+
+    def with_tip(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(starts, ends, tip position (3,)) at ``q`` [m], in one compiled call."""
+        n_seg, empty = self.seg_index.shape[0], np.empty
+        starts, ends, tip = empty((n_seg, 3)), empty((n_seg, 3)), empty(3)
+        planar_kinematics(q, self.base, self.steps, self.starts, self.ends, self.seg_index,
+                          self.tip, self.tip_joint, starts, ends, tip)
+        return starts, ends, tip
 
 
 class Kinematics:
@@ -150,7 +163,7 @@ class Kinematics:
         self.segment_start: FloatArray = np.zeros((segs.count, 3))
         self.segment_end: FloatArray = np.zeros((segs.count, 3))
         self.tip_position: FloatArray = np.zeros(3)
-        self.tip_rotation: FloatArray = np.eye(3)
+        self._tip_rotation: FloatArray = np.eye(3)
         self._tip_jacobian: FloatArray = np.zeros((6, robot.nv))
         self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
         self._rotations = np.zeros((segs.count, 3, 3))
@@ -158,9 +171,16 @@ class Kinematics:
         self._world_aligned = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
-        self._planar = (PlanarSegments(self._chain, self._seg_index, segs.start_local,
-                                       segs.end_local)
-                        if self._chain is not None and self._chain.planar else None)
+        self._planar = None
+        if self._chain is not None and self._chain.planar:
+            # the tip rides on its joint: its position comes with the segments when that
+            # joint is one of the chain's (in a serial chain, joint id k is joint k - 1)
+            frame = robot.model.frames[robot.tip_frame_id]
+            tip_joint = int(frame.parentJoint) - 1
+            self._planar = PlanarSegments(self._chain, self._seg_index, segs.start_local,
+                                          segs.end_local, tip_joint,
+                                          frame.placement.translation)
+        self._rotation_stale = False
 
     def update(self, q: FloatArray) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,)."""
@@ -169,11 +189,6 @@ class Kinematics:
         self.q = np.array(q, dtype=float)
         pin.computeJointJacobians(model, data, self.q)
         tip_frame = self.robot.tip_frame_id
-        pin.updateFramePlacement(model, data, tip_frame)
-        # oMf: placement of the tip frame in the world (copied: Pinocchio returns references).
-        tip = data.oMf[tip_frame].homogeneous
-        self.tip_position = tip[:3, 3].copy()
-        self.tip_rotation = tip[:3, :3].copy()
         # eigenpy returns (6,) for a one-joint robot
         self._tip_jacobian = pin.getFrameJacobian(model, data, tip_frame, self._world_aligned)
         # world-frame joint Jacobians, [v at the world origin; omega], (6, nv): a view of
@@ -182,6 +197,12 @@ class Kinematics:
         if model.nv == 1:
             self._tip_jacobian = np.reshape(self._tip_jacobian, (6, 1))
             self.joint_jacobian = np.reshape(self.joint_jacobian, (6, 1))
+        if self._planar is not None and self._planar.tip_joint >= 0:
+            # the tip's rotation only when it is read (:attr:`tip_rotation`)
+            self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(self.q)
+            self._rotation_stale = True
+            return
+        self._read_tip()
         if self._planar is not None:
             self.segment_start, self.segment_end = self._planar(self.q)
             return
@@ -199,6 +220,25 @@ class Kinematics:
                               + self._translations)
         self.segment_end = (np.einsum("lij,lj->li", self._rotations, segs.end_local)
                             + self._translations)
+
+    def _read_tip(self) -> None:
+        """The tip's position and rotation from Pinocchio's placement of its frame."""
+        pin, tip_frame = self._pin, self.robot.tip_frame_id
+        pin.updateFramePlacement(self.robot.model, self.data, tip_frame)
+        # oMf: placement of the tip frame in the world (copied: Pinocchio returns references).
+        tip = self.data.oMf[tip_frame].homogeneous
+        self.tip_position = tip[:3, 3].copy()
+        self._tip_rotation = tip[:3, :3].copy()
+        self._rotation_stale = False
+
+    @property
+    def tip_rotation(self) -> FloatArray:
+        """Rotation of the tip frame in the world, (3, 3), at :attr:`q`."""
+        if self._rotation_stale:
+            position = self.tip_position
+            self._read_tip()  # the position is the kernel's; keep that object
+            self.tip_position = position
+        return self._tip_rotation
 
     def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Link segments (starts, ends), shapes (L, 3), at ``q``, without changing this

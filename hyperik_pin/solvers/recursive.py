@@ -135,12 +135,11 @@ class RecursiveSolver(Solver):
         (saturation passes, joints at a bound, finite bounds, ...) as
         :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
         elapsed = time.perf_counter() - start
-        passes, n_sat = int(counts[0]), int(counts[1])
-        n = qdot.shape[0]
-        reports = [LevelReport("joint_limits", int(counts[2]), n_sat, n - n_sat, 0.0, 0.0,
+        passes, n_sat, finite = counts.tolist()[:3]
+        reports = [LevelReport("joint_limits", finite, n_sat, qdot.shape[0] - n_sat, 0.0, 0.0,
                                0.0, "ok", passes, elapsed)]
-        for k, (rows, acted, rank, smin, damp, res, target_norm, gap, inequalities) in \
-                enumerate(figures.tolist()):
+        for name, (rows, acted, rank, smin, damp, res, target_norm, gap, inequalities) in zip(
+                names, figures.tolist(), strict=True):
             rows = int(rows)
             status = level_status(res, target_norm, rows)
             if inequalities:
@@ -149,7 +148,7 @@ class RecursiveSolver(Solver):
                 elif gap > self.inequality_tolerance and status == "ok":
                     status = "degraded"  # met up to the damping of a near-singular row
                 res = max(res, gap)
-            reports.append(LevelReport(names[k], rows, int(acted), int(rank), smin, damp, res,
+            reports.append(LevelReport(name, rows, int(acted), int(rank), smin, damp, res,
                                        status, passes, 0.0))
         return Solution(qdot, tuple(reports), saturated)
 
