@@ -156,8 +156,8 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
                  normals: np.ndarray, link_points: np.ndarray, sphere_points: np.ndarray,
                  near: np.ndarray, index: np.ndarray, critical: np.ndarray,
                  near_obs: np.ndarray, near_links: np.ndarray, best: np.ndarray,
-                 link: np.ndarray, p_link: np.ndarray, p_obs: np.ndarray, normal: np.ndarray
-                 ) -> tuple[int, int]:
+                 link: np.ndarray, p_link: np.ndarray, p_obs: np.ndarray, normal: np.ndarray,
+                 now: np.ndarray, guard: np.ndarray) -> tuple[int, int, bool]:
     """A world of spheres only (every one closed-form, in the engine's order): the pair
     table of :func:`sphere_pairs` with the excluded pairs at ``inf``, the near pairs listed
     (row-major) and every sphere's critical pair gathered (:func:`critical_points`), in one
@@ -169,7 +169,9 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     rows are the pairs'; ``critical`` (S,), the critical link hint; ``near_obs``,
     ``near_links`` (S·L,), of which the first m_near are the near pairs; per sphere,
     ``best`` (S,) its clearance, ``link`` (S,) its critical link, ``p_link``, ``p_obs``,
-    ``normal`` (S, 3) its pair. Returns (m, m_near).
+    ``normal`` (S, 3) its pair. With ``now`` (S, L) and ``guard`` (S,) not empty, the
+    step check's test (:func:`any_below_floor`) of the new table against ``now``.
+    Returns (m, m_near, below).
     """
     closed = np.ones(centers.shape[0], dtype=np.bool_)
     rows = np.empty(clear.size, dtype=np.int64)
@@ -189,7 +191,8 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
             j += 1
     _critical_points_into(critical, clear, index, link_points, sphere_points, normals, best,
                           link, p_link, p_obs, normal)
-    return m, j
+    below = guard.shape[0] > 0 and any_below_floor(clear, now, guard)
+    return m, j, below
 
 
 @njit(cache=True)
@@ -269,6 +272,44 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
     for i in range(x.shape[0]):
         total += x[i] * y[i]
     return total
+
+
+#: Products of at most this many multiply-adds are plain loops (:func:`_mm`); larger ones
+#: go to BLAS. Measured on these machines: (3 x 13)(13 x 13) 0.28 against 0.48 µs,
+#: (1 x 13)(13 x 13) 0.12 against 0.31 µs; (12 x 50)(50 x 50) 8.7 against 5.0 µs.
+SMALL_PRODUCT = 4096
+
+
+@njit(cache=True)
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` of 2-D arrays: loops when small (:data:`SMALL_PRODUCT`), else BLAS."""
+    m, k = a.shape
+    p = b.shape[1]
+    if m * k * p > SMALL_PRODUCT:
+        return np.ascontiguousarray(a) @ np.ascontiguousarray(b)
+    out = np.zeros((m, p))
+    for i in range(m):
+        for r in range(k):
+            x = a[i, r]
+            if x != 0.0:
+                for j in range(p):
+                    out[i, j] += x * b[r, j]
+    return out
+
+
+@njit(cache=True)
+def _mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` of a 2-D and a 1-D array: loops when small, else BLAS."""
+    m, k = a.shape
+    if m * k > SMALL_PRODUCT:
+        return np.ascontiguousarray(a) @ np.ascontiguousarray(x)
+    out = np.empty(m)
+    for i in range(m):
+        total = 0.0
+        for r in range(k):
+            total += a[i, r] * x[r]
+        out[i] = total
+    return out
 
 
 @njit(cache=True)
@@ -433,7 +474,7 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
     for j in range(k):
         for c in range(a.shape[1]):
             rows[j, c] = a[on[j], c] / weights[on[j]]
-    rows = rows @ proj
+    rows = _mm(rows, proj)
     order = np.arange(k)  # stable insertion sort by decreasing share
     for j in range(1, k):
         item = order[j]
@@ -463,7 +504,7 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
             for c in range(n):
                 removed[r, c] += w * basis[count, r] * basis[count, c]
         count += 1
-    return removed @ proj
+    return _mm(removed, proj)
 
 
 @njit(cache=True)
@@ -491,20 +532,20 @@ def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weig
             if weights[i] > 0.0 and share[i] < 1.0 - 1e-3:
                 partial = True
     if exact:
-        inv, rank, smin, damp, basis = damped_inverse(a @ proj, epsilon, max_damping)
+        inv, rank, smin, damp, basis = damped_inverse(_mm(a, proj), epsilon, max_damping)
         removed = (weighted_projector(a, weights, share, proj) if partial
-                   else _at_b(basis, basis @ proj))
-        rate = a @ qdot
+                   else _at_b(basis, _mm(basis, proj)))
+        rate = _mv(a, qdot)
         gap = np.empty(m)
         for i in range(m):
             gap[i] = b[i] - rate[i]
-        return inv @ gap, _minus(proj, removed), rank, smin, damp
+        return _mv(inv, gap), _minus(proj, removed), rank, smin, damp
     inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
     if partial:
-        new_proj = proj @ _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n)))
+        new_proj = _mm(proj, _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n))))
     else:  # N (I - V_r V_r^T)
-        new_proj = _minus(proj, _a_bt(proj, basis) @ basis)
-    return proj @ (inv @ b), new_proj, rank, smin, damp
+        new_proj = _minus(proj, _mm(_a_bt(proj, basis), basis))
+    return _mv(proj, _mv(inv, b)), new_proj, rank, smin, damp
 
 
 @njit(cache=True)
@@ -531,11 +572,11 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 sp[j] = p[sat_rows[j]]
                 gap[j] = sat_values[j] - qdot[sat_rows[j]]
             sat_inv = truncated_inverse(sp)
-            move = sat_inv @ gap
+            move = _mv(sat_inv, gap)
             start = np.empty(n)
             for i in range(n):
                 start[i] = qdot[i] + move[i]
-            p = _minus(p, sat_inv @ sp)
+            p = _minus(p, _mm(sat_inv, sp))
         delta, new_proj, rank, smin, damp = _step(a, b, start, p, weights, exact, weighted,
                                                    epsilon, max_damping)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all

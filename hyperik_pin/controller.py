@@ -15,7 +15,6 @@ import numpy as np
 from ._cascade import SOLVED, hqp_tick
 from ._kernels import (
     all_finite,
-    any_below_floor,
     axes_distance,
     closing_in,
     euler_step,
@@ -24,6 +23,7 @@ from ._kernels import (
     same_values,
     stack_rows,
 )
+from ._records import record
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -161,8 +161,14 @@ class _FixedInputs(NamedTuple):
 
     joint_task: JointLimitTask
     obstacle_task: ObstacleAvoidanceTask
+    guard_task: ObstacleAvoidanceTask
     pose_task: PoseTask
     settings: ControllerSettings
+    solver: object
+    method: str
+    use_compiled_rows: bool
+    #: :attr:`Controller.compiled_rows` for these; the fields below are only formed if so.
+    compiled: bool
     limits: tuple[Any, ...]
     obstacles: tuple[Any, ...]
     axes: np.ndarray
@@ -410,7 +416,7 @@ class Controller:
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
         return state, target_pos, target_vel
 
-    def _compiled_solve(self, q: FloatArray, t: float
+    def _compiled_solve(self, q: FloatArray, t: float, fixed: _FixedInputs
                         ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
                                    FloatArray, FloatArray, bool | None]:
         """:meth:`build_problem` + solve with the rows of one compiled call
@@ -428,7 +434,6 @@ class Controller:
         influence, engine = task.influence_distance, self.distances.influence
         obs, links = pairs.within(engine if influence.shape == engine.shape
                                   and same_values(influence, engine) else influence)
-        fixed = self._fixed_inputs()
         # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
         limits: tuple[Any, ...] = (kin.q, *fixed.limits)
         near: tuple[Any, ...] = (
@@ -507,21 +512,31 @@ class Controller:
                          self._work.near_j[:m].copy())
 
     def _fixed_inputs(self) -> _FixedInputs:
-        """The compiled tick's inputs that change only with the tasks or the settings
-        (frozen dataclasses: formed again when one of them is replaced)."""
+        """:attr:`compiled_rows` and the compiled tick's inputs that change only with the
+        tasks, the settings or the solver (the tasks and settings are frozen dataclasses:
+        all is formed again when one of them, the solver or the method is replaced)."""
         fixed = self._fixed
         if (fixed is not None and fixed.joint_task is self.joint_task
                 and fixed.obstacle_task is self.obstacle_task
-                and fixed.pose_task is self.pose_task and fixed.settings is self.settings):
+                and fixed.guard_task is self.obstacle_guard_task
+                and fixed.pose_task is self.pose_task and fixed.settings is self.settings
+                and fixed.solver is self.solver and fixed.method is self.method
+                and fixed.use_compiled_rows is self.use_compiled_rows):
             return fixed
         joints, task, pose = self.joint_task, self.obstacle_task, self.pose_task
-        limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
+        compiled = self.compiled_rows
+        limits: tuple[Any, ...] = ()
+        obstacles: tuple[Any, ...] = ()
+        if compiled:
+            limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
+            limits = (lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
+                      float(self.settings.dt), float(joints.gain), joints.activation == "smooth")
+            obstacles = (self.robot.segments.support, task.critical_distance,
+                         task.influence_distance, task.safety_distance, float(task.gain),
+                         float(task.damper_gain))
         fixed = self._fixed = _FixedInputs(
-            joints, task, pose, self.settings,
-            (lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
-             float(self.settings.dt), float(joints.gain), joints.activation == "smooth"),
-            (self.robot.segments.support, task.critical_distance, task.influence_distance,
-             task.safety_distance, float(task.gain), float(task.damper_gain)),
+            joints, task, self.obstacle_guard_task, pose, self.settings, self.solver,
+            self.method, self.use_compiled_rows, compiled, limits, obstacles,
             self._position_axes(), float(pose.gain))
         return fixed
 
@@ -537,9 +552,10 @@ class Controller:
         """One control tick: joint velocity [rad/s] and the tick's report."""
         start = time.perf_counter()
         checked: bool | None = None  # the first-order check, if the solve made it
-        if self.compiled_rows:
+        fixed = self._fixed_inputs()
+        if fixed.compiled:
             (solution, lower, upper, state, target_pos, h, alpha,
-             checked) = self._compiled_solve(q, t)
+             checked) = self._compiled_solve(q, t, fixed)
         else:
             problem, state, target_pos, h = self.build_problem(q, t)
             solution = self.solver.solve(problem)
@@ -573,16 +589,28 @@ class Controller:
         if infeasible:
             statuses["obstacles"] = "infeasible"
         elapsed = time.perf_counter() - start
-        return qdot, TickReport(t, tip, target_pos.copy(), err, state.clearance,
-                                state.critical_link, h, alpha, solution, elapsed,
-                                infeasible, statuses, scale)
+        return qdot, record(TickReport, {
+            "t": t, "tip_position": tip, "target_position": target_pos.copy(), "ee_error": err,
+            "clearance": state.clearance, "critical_link": state.critical_link,
+            "joint_activation": h, "obstacle_activation": alpha, "solution": solution,
+            "solve_time_s": elapsed, "clearance_infeasible": infeasible,
+            "level_status": statuses, "step_scale": scale})
 
-    def _land(self, q: FloatArray, qdot: FloatArray) -> tuple[FloatArray, ObstacleState]:
-        """Kinematics and distances where ``qdot`` takes ``q`` in one tick."""
-        q_next = self.integrate(q, qdot)
-        self.kinematics.update(q_next)
-        return q_next, self.distances.state(self.kinematics.segment_start,
-                                            self.kinematics.segment_end)
+    def _land(self, q: FloatArray, qdot: FloatArray, now: FloatArray | None = None,
+              guard: FloatArray | None = None) -> tuple[FloatArray, ObstacleState, bool]:
+        """Kinematics and distances where ``qdot`` takes ``q`` (both (n,) float64) in one
+        tick, and whether a pair lands below ``min(now, guard)``
+        (:meth:`DistanceEngine.landing`)."""
+        robot, kin = self.robot, self.kinematics
+        if qdot.shape != q.shape or qdot.dtype != np.float64:
+            raise SolverError(f"{self.method}: qdot must be {q.shape[0]} float64 velocities, "
+                              f"got {qdot.dtype} of shape {qdot.shape}")
+        q_next = euler_step(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
+        kin.update(q_next, copy=False)  # a fresh array of our own
+        if now is None or guard is None:
+            return q_next, self.distances.state(kin.segment_start, kin.segment_end), False
+        state, below = self.distances.landing(kin.segment_start, kin.segment_end, now, guard)
+        return q_next, state, below
 
     def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
                     lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, float, bool]:
@@ -595,15 +623,14 @@ class Controller:
         the landing is then checked on every pair. Methods that do not handle obstacles
         are only checked.
         """
-        landing = self._land(q, qdot)
-        if not any_below_floor(landing[1].pairs.clearance, state.pairs.clearance,
-                               self._guard_floor):
-            self._landed = landing
+        q_next, landed, below = self._land(q, qdot, state.pairs.clearance, self._guard_floor)
+        if not below:
+            self._landed = (q_next, landed)
             return qdot, 1.0, True
         floor = np.minimum(state.pairs.clearance, self._guard_floor[:, None]) - 1e-12
-        failed = landing[1].pairs.clearance < floor
+        failed = landed.pairs.clearance < floor
         if not self.scales_steps:
-            self._landed = landing
+            self._landed = (q_next, landed)
             return qdot, 1.0, False
         rest = np.clip(0.0, lower, upper)
         watched = failed
@@ -624,16 +651,16 @@ class Controller:
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if clear(mid) else (lo, mid)
             scaled = rest + lo * (qdot - rest)
-            landing = self._land(q, scaled)
-            failed = landing[1].pairs.clearance < floor
+            q_next, landed, _ = self._land(q, scaled)
+            self._landed = (q_next, landed)
+            failed = landed.pairs.clearance < floor
             if not failed.any():
-                self._landed = landing
                 logger.debug("step check: qdot scaled by %.4f", lo)
                 return scaled, lo, True
             watched, hi = watched | failed, lo
-        landing = self._land(q, rest)
-        self._landed = landing
-        return rest, 0.0, not bool(np.any(landing[1].pairs.clearance < floor))
+        q_next, landed, _ = self._land(q, rest)
+        self._landed = (q_next, landed)
+        return rest, 0.0, not bool(np.any(landed.pairs.clearance < floor))
 
     def _near_pairs(self, state: ObstacleState) -> NearPairs | None:
         """Every near pair with its J_d, for the first-order check (and the guard rows)."""

@@ -182,11 +182,13 @@ class Kinematics:
                                           frame.placement.translation)
         self._rotation_stale = False
 
-    def update(self, q: FloatArray) -> None:
-        """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,)."""
+    def update(self, q: FloatArray, *, copy: bool = True) -> None:
+        """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,).
+        ``copy=False`` keeps ``q`` itself as :attr:`q` (a float64 array the caller will not
+        change)."""
         pin = self._pin
         model, data = self.robot.model, self.data
-        self.q = np.array(q, dtype=float)
+        self.q = np.array(q, dtype=float) if copy else q
         pin.computeJointJacobians(model, data, self.q)
         tip_frame = self.robot.tip_frame_id
         # eigenpy returns (6,) for a one-joint robot

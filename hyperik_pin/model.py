@@ -79,6 +79,7 @@ class RobotModel:
             frames = [f.name for f in self.model.frames]
             raise ModelError(f"{source}: no frame named {tip_frame!r}; frames in the model: "
                              f"{', '.join(frames)}")
+        self._nv = int(self.model.nv)
         self.tip_frame = tip_frame
         self.tip_frame_id = int(self.model.getFrameId(tip_frame))
         self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
@@ -184,7 +185,8 @@ class RobotModel:
     # ------------------------------------------------------------------- public
     @property
     def nv(self) -> int:
-        return int(self.model.nv)
+        """Number of joints (velocity dimension); the model's, read once."""
+        return self._nv
 
     @property
     def limited(self) -> np.ndarray:

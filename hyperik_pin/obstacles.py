@@ -33,7 +33,15 @@ from typing import Literal
 
 import numpy as np
 
-from ._kernels import critical_pairs, critical_points, shell_pairs, sphere_pairs, sphere_state
+from ._kernels import (
+    any_below_floor,
+    critical_pairs,
+    critical_points,
+    shell_pairs,
+    sphere_pairs,
+    sphere_state,
+)
+from ._records import record
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -369,6 +377,10 @@ def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
     return coal.Transform3s(np.column_stack([x, y, z]), 0.5 * (a + b)), length
 
 
+#: :meth:`DistanceEngine.landing`'s "no test" arguments.
+_NO_TABLE = np.zeros((0, 0))
+_NO_GUARD = np.zeros(0)
+
 #: Bytes of the sphere kernel's outputs that :class:`_StateArrays` allocates at once.
 STATE_BLOCK_BYTES = 1 << 20
 
@@ -658,23 +670,40 @@ class DistanceEngine:
         """``ObstacleState.from_pairs(self.compute(starts, ends))``: the pairs and each
         obstacle's critical pair. A world of spheres only takes one compiled call
         (:func:`hyperik_pin._kernels.sphere_state`)."""
+        return self.landing(starts, ends, _NO_TABLE, _NO_GUARD)[0]
+
+    def landing(self, starts: FloatArray, ends: FloatArray, now: FloatArray,
+                guard: FloatArray) -> tuple[ObstacleState, bool]:
+        """:meth:`state`, and whether any pair lands below ``min(now, guard) - 1e-12``
+        (``now`` (O, L) the clearances before the step, ``guard`` (O,) [m]; empty
+        ``guard``: not tested, False): the step check's landing, in the same call."""
         n_links = self.link_radius.shape[0]
+        if guard.shape[0] and (guard.shape != (len(self.obstacles),)
+                               or now.shape != (len(self.obstacles), n_links)):
+            raise ValueError(f"landing: now {now.shape} and guard {guard.shape} must be "
+                             f"({len(self.obstacles)}, {n_links}) and ({len(self.obstacles)},)")
         if not (self._all_spheres and n_links and starts.shape == ends.shape == (n_links, 3)):
-            return ObstacleState.from_pairs(self.compute(starts, ends))
+            state = ObstacleState.from_pairs(self.compute(starts, ends))
+            return state, bool(guard.shape[0]) and any_below_floor(state.pairs.clearance, now,
+                                                                   guard)
         pool = self._state_arrays
         if pool is None or pool.shape != (self._round_centers.shape[0], n_links):
             pool = self._state_arrays = _StateArrays(self._round_centers.shape[0], n_links)
         (clear, near, index, normals, p_link, p_obs, critical, near_obs, near_links, best, link,
          link_point, obstacle_point, normal) = pool.take()
-        m, m_near = sphere_state(self._round_centers, self._round_radii, self.link_radius,
-                                 starts, ends, self._round_excluded, self._round_influence,
-                                 self._any_excluded, clear, normals, p_link, p_obs, near,
-                                 index, critical, near_obs, near_links, best, link, link_point,
-                                 obstacle_point, normal)
-        pairs = PairDistances(clear, near, index, p_link[:m], p_obs[:m], normals[:m],
-                              self._influence, (near_obs[:m_near], near_links[:m_near]),
-                              critical)
-        return ObstacleState(best, link, link_point, obstacle_point, normal, pairs)
+        m, m_near, below = sphere_state(
+            self._round_centers, self._round_radii, self.link_radius, starts, ends,
+            self._round_excluded, self._round_influence, self._any_excluded, clear, normals,
+            p_link, p_obs, near, index, critical, near_obs, near_links, best, link, link_point,
+            obstacle_point, normal, now, guard)
+        pairs = record(PairDistances, {
+            "clearance": clear, "near": near, "point_index": index,
+            "pair_link_points": p_link[:m], "pair_obstacle_points": p_obs[:m],
+            "pair_normals": normals[:m], "influence": self._influence,
+            "near_list": (near_obs[:m_near], near_links[:m_near]), "critical_hint": critical})
+        return record(ObstacleState, {
+            "clearance": best, "critical_link": link, "link_point": link_point,
+            "obstacle_point": obstacle_point, "normal": normal, "pairs": pairs}), below
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

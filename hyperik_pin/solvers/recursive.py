@@ -40,6 +40,7 @@ from typing import Literal
 import numpy as np
 
 from .._kernels import solve_recursive_figures
+from .._records import record
 from ..exceptions import SolverError
 from ..stack import StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
@@ -150,7 +151,7 @@ class RecursiveSolver(Solver):
                 res = max(res, gap)
             reports.append(LevelReport(name, rows, int(acted), int(rank), smin, damp, res,
                                        status, passes, 0.0))
-        return Solution(qdot, tuple(reports), saturated)
+        return record(Solution, {"qdot": qdot, "levels": tuple(reports), "saturated": saturated})
 
 
 class ExactSolver(RecursiveSolver):
