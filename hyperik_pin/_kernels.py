@@ -1073,22 +1073,44 @@ def closing_in(clearance: np.ndarray, jacobians: np.ndarray, obstacles: np.ndarr
     return False
 
 
+#: Level status codes of :func:`level_figures`, in ``RecursiveSolver.solution``'s order.
+STATUS_OK, STATUS_EMPTY, STATUS_DEGRADED, STATUS_INFEASIBLE = 0, 1, 2, 3
+#: Relative residual below which an equality level is met (``level_status``).
+LEVEL_TOLERANCE = 1e-6
+
+
 @njit(cache=True)
 def level_figures(eq_off: np.ndarray, in_off: np.ndarray, acted: np.ndarray, ranks: np.ndarray,
                   smins: np.ndarray, damps: np.ndarray, residual: np.ndarray,
-                  target_norm: np.ndarray, slack: np.ndarray) -> np.ndarray:
-    """:func:`solve_recursive`'s per-level figures as one (K, 8) table: rows, rows that
-    acted, rank, σ_min, λ, equality residual, |b|, inequality slack, inequality rows
-    (``RecursiveSolver.solution`` reads it)."""
-    n_levels = eq_off.shape[0] - 1
-    figures = np.empty((n_levels, 9))
-    for k in range(n_levels):
-        figures[k, 0] = eq_off[k + 1] - eq_off[k] + in_off[k + 1] - in_off[k]
-        figures[k, 1], figures[k, 2] = acted[k], ranks[k]
-        figures[k, 3], figures[k, 4] = smins[k], damps[k]
-        figures[k, 5], figures[k, 6], figures[k, 7] = residual[k], target_norm[k], slack[k]
-        figures[k, 8] = in_off[k + 1] - in_off[k]
-    return figures
+                  target_norm: np.ndarray, slack: np.ndarray, inequality_tolerance: float,
+                  infeasible_tolerance: float, figures: np.ndarray, levels: np.ndarray
+                  ) -> None:
+    """:func:`solve_recursive`'s per-level report into ``figures`` (K, 3): σ_min, λ and
+    the residual (the equality residual, or the inequality slack if larger); and ``levels``
+    (K, 4): rows, rows that acted, rank and the status code (``STATUS_*``: ``empty``
+    without rows; ``degraded`` when the equality residual exceeds :data:`LEVEL_TOLERANCE`
+    relative to max(1, |b|); for inequality rows, ``infeasible`` when their slack exceeds
+    ``infeasible_tolerance``, ``degraded`` when an otherwise met level's slack exceeds
+    ``inequality_tolerance``). ``RecursiveSolver.solution`` reads both."""
+    for k in range(eq_off.shape[0] - 1):
+        inequalities = in_off[k + 1] - in_off[k]
+        rows = eq_off[k + 1] - eq_off[k] + inequalities
+        res, gap = residual[k], slack[k]
+        if rows == 0:
+            code = STATUS_EMPTY
+        elif res <= LEVEL_TOLERANCE * max(1.0, target_norm[k]):
+            code = STATUS_OK
+        else:
+            code = STATUS_DEGRADED
+        if inequalities:
+            if gap > infeasible_tolerance:
+                code = STATUS_INFEASIBLE
+            elif gap > inequality_tolerance and code == STATUS_OK:
+                code = STATUS_DEGRADED  # met up to the damping of a near-singular row
+            if gap > res:  # Python's max(res, gap)
+                res = gap
+        figures[k, 0], figures[k, 1], figures[k, 2] = smins[k], damps[k], res
+        levels[k, 0], levels[k, 1], levels[k, 2], levels[k, 3] = rows, acted[k], ranks[k], code
 
 
 @njit(cache=True)
@@ -1097,18 +1119,22 @@ def solve_recursive_figures(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray
                             in_hi: np.ndarray, in_off: np.ndarray, lower: np.ndarray,
                             upper: np.ndarray, exact: bool, weighted: bool, epsilon: float,
                             max_damping: float, max_saturation_passes: int,
-                            max_inequality_passes: int, inequality_tolerance: float
-                            ):  # type: ignore[no-untyped-def]
+                            max_inequality_passes: int, inequality_tolerance: float,
+                            infeasible_tolerance: float):  # type: ignore[no-untyped-def]
     """:func:`solve_recursive` with its report as :func:`level_figures`: (qdot, figures,
-    joints at a bound, counts: saturation passes, joints at a bound, finite bounds)."""
+    levels, joints at a bound, counts: saturation passes, joints at a bound, finite
+    bounds)."""
     (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
      n_sat, finite) = solve_recursive(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,
                                       lower, upper, exact, weighted, epsilon, max_damping,
                                       max_saturation_passes, max_inequality_passes,
                                       inequality_tolerance)
-    figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
-                            slack)
-    return qdot, figures, saturated, np.array([passes, n_sat, finite], dtype=np.int64)
+    n_levels = eq_off.shape[0] - 1
+    figures = np.empty((n_levels, 3))
+    levels = np.empty((n_levels, 4), dtype=np.int64)
+    level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm, slack,
+                  inequality_tolerance, infeasible_tolerance, figures, levels)
+    return qdot, figures, levels, saturated, np.array([passes, n_sat, finite], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -1125,10 +1151,11 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                    target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float,
                    exact: bool, weighted: bool, epsilon: float, max_damping: float,
                    max_saturation_passes: int, max_inequality_passes: int,
-                   inequality_tolerance: float, out_qdot: np.ndarray, out_bounds: np.ndarray,
-                   out_alpha: np.ndarray, out_saturated: np.ndarray, out_near_clear: np.ndarray,
-                   out_near_j: np.ndarray, out_figures: np.ndarray, out_counts: np.ndarray
-                   ) -> None:
+                   inequality_tolerance: float, infeasible_tolerance: float,
+                   out_qdot: np.ndarray, out_bounds: np.ndarray, out_alpha: np.ndarray,
+                   out_saturated: np.ndarray, out_near_clear: np.ndarray,
+                   out_near_j: np.ndarray, out_figures: np.ndarray, out_levels: np.ndarray,
+                   out_counts: np.ndarray) -> None:
     r"""The solve of one tick of ``exact`` or ``successive`` with the default tasks, in one
     call: :func:`joint_bounds`, :func:`stack_rows` (escape rows, the guard's dampers if
     ``guard``, the tip), :func:`solve_recursive`, and the first-order check of
@@ -1138,7 +1165,8 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     a microsecond each): ``out_qdot`` (n,); ``out_bounds`` (3, n), the bounds' lower, upper
     and activation; ``out_alpha`` (O,), each obstacle's activation; ``out_near_clear`` and
     ``out_near_j``, of which the first m rows (m near pairs) are their clearance and J_d
-    (m, n); ``out_figures`` (2, 9) of :func:`level_figures`; ``out_saturated`` (n,), the
+    (m, n); ``out_figures`` (2, 3) and ``out_levels`` (2, 4) of :func:`level_figures`;
+    ``out_saturated`` (n,), the
     joints at a bound; and ``out_counts`` (4,): saturation passes, joints at a bound, finite
     bounds, and 1 if :func:`closing_in`.
     """
@@ -1155,8 +1183,8 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                                       bounds[0], bounds[1], exact, weighted, epsilon,
                                       max_damping, max_saturation_passes,
                                       max_inequality_passes, inequality_tolerance)
-    figures = level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm,
-                            slack)
+    level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm, slack,
+                  inequality_tolerance, infeasible_tolerance, out_figures, out_levels)
     infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)
     out_qdot[:] = qdot
     out_bounds[:] = bounds
@@ -1164,7 +1192,6 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     out_saturated[:] = saturated
     out_near_clear[:near_clear.shape[0]] = near_clear
     out_near_j[:near_j.shape[0]] = near_j
-    out_figures[:] = figures
     out_counts[0], out_counts[1], out_counts[2], out_counts[3] = passes, n_sat, finite, infeasible
 
 

@@ -145,12 +145,13 @@ SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_com
 
 class _Workspace(NamedTuple):
     """Arrays the compiled tick writes and the controller reads in the same tick:
-    the near pairs' clearance (room,) and J_d (room, n), the levels' figures (2, 9) and the
-    counts (4,) of :func:`hyperik_pin._kernels.recursive_tick`."""
+    the near pairs' clearance (room,) and J_d (room, n), the levels' figures (2, 3) and
+    (2, 4) and the counts (4,) of :func:`hyperik_pin._kernels.recursive_tick`."""
 
     near_clear: FloatArray
     near_j: FloatArray
     figures: FloatArray
+    levels: np.ndarray
     counts: np.ndarray
 
 
@@ -456,12 +457,13 @@ class Controller:
                 *limits, *near, bool(s.obstacle_guard), *tip, solver.variant == "exact",
                 solver.weighted, solver.epsilon, solver.max_damping,
                 solver.max_saturation_passes, solver.max_inequality_passes,
-                solver.inequality_tolerance, qdot, bounds, alpha, saturated, work.near_clear,
-                work.near_j, work.figures, work.counts)
+                solver.inequality_tolerance, solver.infeasible_tolerance, qdot, bounds, alpha,
+                saturated, work.near_clear, work.near_j, work.figures, work.levels, work.counts)
             self._near = _NEAR_IN_WORKSPACE if obs.size else None
             self._near_of = (obs, links)
             counts = work.counts
-            solution = solver.solution(qdot, work.figures, saturated, counts, names, start)
+            solution = solver.solution(qdot, work.figures, work.levels, saturated, counts,
+                                       names, start)
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
                     bool(counts[3]))
         qp = cast(HierarchicalQPSolver, self.solver)
@@ -497,7 +499,8 @@ class Controller:
         if work is None or work.near_clear.shape[0] < pairs:
             room = max(pairs, 2 * (0 if work is None else work.near_clear.shape[0]), 16)
             work = self._work = _Workspace(np.empty(room), np.empty((room, self.robot.nv)),
-                                           np.empty((2, 9)), np.empty(4, dtype=np.int64))
+                                           np.empty((2, 3)), np.empty((2, 4), dtype=np.int64),
+                                           np.empty(4, dtype=np.int64))
         return work
 
     def _predicted(self) -> NearPairs | None:

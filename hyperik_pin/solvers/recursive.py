@@ -39,16 +39,28 @@ from typing import Literal
 
 import numpy as np
 
-from .._kernels import solve_recursive_figures
+from .._kernels import (
+    LEVEL_TOLERANCE,
+    STATUS_DEGRADED,
+    STATUS_EMPTY,
+    STATUS_INFEASIBLE,
+    STATUS_OK,
+    solve_recursive_figures,
+)
 from .._records import record
 from ..exceptions import SolverError
 from ..stack import StackProblem
 from .base import LevelReport, LevelStatus, Solution, Solver
 from .registry import register_solver
 
+#: The status of each of :func:`hyperik_pin._kernels.level_figures`' codes.
+_STATUSES: dict[int, LevelStatus] = {STATUS_OK: "ok", STATUS_EMPTY: "empty",
+                                      STATUS_DEGRADED: "degraded",
+                                      STATUS_INFEASIBLE: "infeasible"}
+
 
 def level_status(residual: float, target_norm: float, rows: int,
-                 tolerance: float = 1e-6) -> LevelStatus:
+                 tolerance: float = LEVEL_TOLERANCE) -> LevelStatus:
     if rows == 0:
         return "empty"
     return "ok" if residual <= tolerance * max(1.0, target_norm) else "degraded"
@@ -123,34 +135,28 @@ class RecursiveSolver(Solver):
         """:meth:`solve` on levels already stacked (float64, contiguous, the shapes of
         :func:`hyperik_pin._kernels.solve_recursive`; not checked here), named ``names``;
         ``start`` is the ``time.perf_counter()`` the report's time counts from."""
-        qdot, figures, saturated, counts = solve_recursive_figures(
+        qdot, figures, levels, saturated, counts = solve_recursive_figures(
             eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, lower, upper,
             self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
-            self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance)
-        return self.solution(qdot, figures, saturated, counts, names, start)
+            self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance,
+            self.infeasible_tolerance)
+        return self.solution(qdot, figures, levels, saturated, counts, names, start)
 
-    def solution(self, qdot: np.ndarray, figures: np.ndarray, saturated: np.ndarray,
-                 counts: np.ndarray, names: tuple[str, ...], start: float) -> Solution:
+    def solution(self, qdot: np.ndarray, figures: np.ndarray, levels: np.ndarray,
+                 saturated: np.ndarray, counts: np.ndarray, names: tuple[str, ...],
+                 start: float) -> Solution:
         """The :class:`Solution` of a compiled solve (the joint-limit level's time is the
-        whole call's, from ``start``; the others' 0): ``figures`` (K, 9) and ``counts``
-        (saturation passes, joints at a bound, finite bounds, ...) as
+        whole call's, from ``start``; the others' 0): ``figures`` (K, 3), ``levels``
+        (K, 4) and ``counts`` (saturation passes, joints at a bound, finite bounds, ...) as
         :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
         elapsed = time.perf_counter() - start
         passes, n_sat, finite = counts.tolist()[:3]
         reports = [LevelReport("joint_limits", finite, n_sat, qdot.shape[0] - n_sat, 0.0, 0.0,
                                0.0, "ok", passes, elapsed)]
-        for name, (rows, acted, rank, smin, damp, res, target_norm, gap, inequalities) in zip(
-                names, figures.tolist(), strict=True):
-            rows = int(rows)
-            status = level_status(res, target_norm, rows)
-            if inequalities:
-                if gap > self.infeasible_tolerance:
-                    status = "infeasible"
-                elif gap > self.inequality_tolerance and status == "ok":
-                    status = "degraded"  # met up to the damping of a near-singular row
-                res = max(res, gap)
-            reports.append(LevelReport(name, rows, int(acted), int(rank), smin, damp, res,
-                                       status, passes, 0.0))
+        for name, (smin, damp, res), (rows, acted, rank, code) in zip(
+                names, figures.tolist(), levels.tolist(), strict=True):
+            reports.append(LevelReport(name, rows, acted, rank, smin, damp, res,
+                                       _STATUSES[code], passes, 0.0))
         return record(Solution, {"qdot": qdot, "levels": tuple(reports), "saturated": saturated})
 
 
