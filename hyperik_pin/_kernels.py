@@ -1155,7 +1155,7 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                    out_qdot: np.ndarray, out_bounds: np.ndarray, out_alpha: np.ndarray,
                    out_saturated: np.ndarray, out_near_clear: np.ndarray,
                    out_near_j: np.ndarray, out_figures: np.ndarray, out_levels: np.ndarray,
-                   out_counts: np.ndarray) -> None:
+                   out_counts: np.ndarray, out_error: np.ndarray) -> None:
     r"""The solve of one tick of ``exact`` or ``successive`` with the default tasks, in one
     call: :func:`joint_bounds`, :func:`stack_rows` (escape rows, the guard's dampers if
     ``guard``, the tip), :func:`solve_recursive`, and the first-order check of
@@ -1167,8 +1167,9 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     ``out_near_j``, of which the first m rows (m near pairs) are their clearance and J_d
     (m, n); ``out_figures`` (2, 3) and ``out_levels`` (2, 4) of :func:`level_figures`;
     ``out_saturated`` (n,), the
-    joints at a bound; and ``out_counts`` (4,): saturation passes, joints at a bound, finite
-    bounds, and 1 if :func:`closing_in`.
+    joints at a bound; ``out_counts`` (5,): saturation passes, joints at a bound, finite
+    bounds, 1 if :func:`closing_in`, 1 if qdot is finite; ``out_error`` (1,): the tip's
+    distance to the target on ``axes`` [m].
     """
     bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
                           max_velocity, dt, limit_gain, smooth)
@@ -1193,6 +1194,8 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     out_near_clear[:near_clear.shape[0]] = near_clear
     out_near_j[:near_j.shape[0]] = near_j
     out_counts[0], out_counts[1], out_counts[2], out_counts[3] = passes, n_sat, finite, infeasible
+    out_counts[4] = all_finite(qdot)
+    out_error[0] = axes_distance(target_position, tip, axes)
 
 
 # ------------------------------------------------------------------ hierarchical QP

@@ -23,3 +23,39 @@ def record(cls: type[T], fields: dict[str, Any]) -> T:
     obj = _new(cls)
     _set(obj, "__dict__", fields)
     return obj
+
+
+class ArrayBlocks:
+    """Fresh arrays of fixed shapes, allocated for many takes at once.
+
+    Each shape is one block of ``count`` arrays, and each :meth:`take` hands out the next
+    array of every block (a view): an array handed out is never handed out again, as if
+    allocated on its own, at about half the cost of ``np.empty`` (one view instead of one
+    allocation). A new set of blocks is allocated when one is used up; the old one lives
+    as long as an array that views it.
+
+    Args:
+        shapes: Shape and dtype of each array of a take.
+        block_bytes: About how many bytes one set of blocks holds (at least one take).
+    """
+
+    def __init__(self, shapes: tuple[tuple[tuple[int, ...], Any], ...],
+                 block_bytes: int = 1 << 20) -> None:
+        import numpy as np
+
+        self._np = np
+        self.shapes = tuple((tuple(shape), np.dtype(dtype)) for shape, dtype in shapes)
+        per_take = sum(int(np.prod(shape)) * dtype.itemsize for shape, dtype in self.shapes)
+        self.count = max(1, min(64, block_bytes // max(per_take, 1)))
+        self._next = self.count
+        self._blocks: tuple[Any, ...] = ()
+
+    def take(self) -> tuple[Any, ...]:
+        """One array of each shape, none of them handed out before."""
+        if self._next == self.count:
+            empty, c = self._np.empty, self.count
+            self._blocks = tuple(empty((c, *shape), dtype) for shape, dtype in self.shapes)
+            self._next = 0
+        i = self._next
+        self._next = i + 1
+        return tuple([block[i] for block in self._blocks])

@@ -23,7 +23,7 @@ from ._kernels import (
     same_values,
     stack_rows,
 )
-from ._records import record
+from ._records import ArrayBlocks, record
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
@@ -146,13 +146,15 @@ SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_com
 class _Workspace(NamedTuple):
     """Arrays the compiled tick writes and the controller reads in the same tick:
     the near pairs' clearance (room,) and J_d (room, n), the levels' figures (2, 3) and
-    (2, 4) and the counts (4,) of :func:`hyperik_pin._kernels.recursive_tick`."""
+    (2, 4), the counts (5,) and the tip error (1,) of
+    :func:`hyperik_pin._kernels.recursive_tick`."""
 
     near_clear: FloatArray
     near_j: FloatArray
     figures: FloatArray
     levels: np.ndarray
     counts: np.ndarray
+    error: FloatArray
 
 
 class _FixedInputs(NamedTuple):
@@ -274,6 +276,10 @@ class Controller:
         #: ``False`` makes every tick take :meth:`build_problem`.
         self.use_compiled_rows = True
         self._work: _Workspace | None = None
+        #: fresh qdot, bounds (3, n), obstacle activations and saturated joints per tick
+        n = robot.nv
+        self._outputs = ArrayBlocks((((n,), np.float64), ((3, n), np.float64),
+                                     ((len(obstacles),), np.float64), ((n,), np.bool_)))
         self._fixed: _FixedInputs | None = None
         self._near_of: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64),) * 2
         self._axes_of: tuple[int, ...] | None = None
@@ -419,11 +425,13 @@ class Controller:
 
     def _compiled_solve(self, q: FloatArray, t: float, fixed: _FixedInputs
                         ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
-                                   FloatArray, FloatArray, bool | None]:
+                                   FloatArray, FloatArray, bool | None, bool | None,
+                                   float | None]:
         """:meth:`build_problem` + solve with the rows of one compiled call
         (:attr:`compiled_rows`): (solution, lower, upper, distances, target position,
-        joint activations, obstacle activations, the first-order check of
-        :meth:`_clearance_infeasible` on the solution when the call made it, else None).
+        joint activations, obstacle activations, then what the call found if it did, else
+        None: the first-order check of :meth:`_clearance_infeasible` on the solution,
+        whether qdot is finite, the tip error [m]).
         ``exact`` and ``successive`` also solve in that call
         (:func:`hyperik_pin._kernels.recursive_tick`)."""
         kin = self.kinematics
@@ -447,10 +455,8 @@ class Controller:
         start = time.perf_counter()
         if not self.uses_inequalities:
             solver = cast(RecursiveSolver, self.solver)
-            n, empty = self.robot.nv, np.empty
             # fresh arrays for what the tick hands out, the workspace for the rest
-            qdot, bounds = empty(n), empty((3, n))
-            alpha, saturated = empty(len(self.obstacles)), empty(n, dtype=np.bool_)
+            qdot, bounds, alpha, saturated = self._outputs.take()
             work = self._workspace(obs.size)
             # (mypy does not count the arguments of the groups' unpacking)
             recursive_tick(  # type: ignore[call-arg]
@@ -458,14 +464,16 @@ class Controller:
                 solver.weighted, solver.epsilon, solver.max_damping,
                 solver.max_saturation_passes, solver.max_inequality_passes,
                 solver.inequality_tolerance, solver.infeasible_tolerance, qdot, bounds, alpha,
-                saturated, work.near_clear, work.near_j, work.figures, work.levels, work.counts)
+                saturated, work.near_clear, work.near_j, work.figures, work.levels, work.counts,
+                work.error)
             self._near = _NEAR_IN_WORKSPACE if obs.size else None
             self._near_of = (obs, links)
             counts = work.counts
             solution = solver.solution(qdot, work.figures, work.levels, saturated, counts,
                                        names, start)
+            closing, finite = counts.tolist()[3:]
             return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
-                    bool(counts[3]))
+                    bool(closing), bool(finite), work.error.item())
         qp = cast(HierarchicalQPSolver, self.solver)
         if qp.compiled and qp.use_active_set:
             (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
@@ -478,7 +486,7 @@ class Controller:
                                                remembered, memory_q, memory_slack, ids, id_off,
                                                in_off, names, start)
                 return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
-                        bool(closing))
+                        bool(closing), None, None)
         else:
             bounds = joint_bounds(*limits)
         # the Python cascade (the compiled one handed over, or is switched off), on the
@@ -491,7 +499,8 @@ class Controller:
             Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
             Level(names[1], EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
             self.robot.joint_names))
-        return solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None
+        return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None, None,
+                None)
 
     def _workspace(self, pairs: int) -> _Workspace:
         """The compiled tick's workspace, with room for ``pairs`` near pairs."""
@@ -500,7 +509,7 @@ class Controller:
             room = max(pairs, 2 * (0 if work is None else work.near_clear.shape[0]), 16)
             work = self._work = _Workspace(np.empty(room), np.empty((room, self.robot.nv)),
                                            np.empty((2, 3)), np.empty((2, 4), dtype=np.int64),
-                                           np.empty(4, dtype=np.int64))
+                                           np.empty(5, dtype=np.int64), np.empty(1))
         return work
 
     def _predicted(self) -> NearPairs | None:
@@ -556,9 +565,11 @@ class Controller:
         start = time.perf_counter()
         checked: bool | None = None  # the first-order check, if the solve made it
         fixed = self._fixed_inputs()
+        finite: bool | None = None  # qdot is finite, and the tip error, if the solve said
+        err: float | None = None
         if fixed.compiled:
-            (solution, lower, upper, state, target_pos, h, alpha,
-             checked) = self._compiled_solve(q, t, fixed)
+            (solution, lower, upper, state, target_pos, h, alpha, checked, finite,
+             err) = self._compiled_solve(q, t, fixed)
         else:
             problem, state, target_pos, h = self.build_problem(q, t)
             solution = self.solver.solve(problem)
@@ -566,7 +577,7 @@ class Controller:
             alpha = self.obstacle_task.activations(state)
         qdot = solution.qdot
         statuses: dict[str, str] = {r.name: r.status for r in solution.levels}
-        if not all_finite(qdot):
+        if not (all_finite(qdot) if finite is None else finite):
             # Never hand a non-finite command to a robot: hold still, and say so.
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
             qdot = np.zeros_like(qdot)
@@ -576,7 +587,8 @@ class Controller:
         # Kinematics.update replaces its tip position, and every tick has its own state:
         # the report takes them as they are
         tip = self.kinematics.tip_position
-        err = axes_distance(target_pos, tip, self._position_axes())
+        if err is None:
+            err = axes_distance(target_pos, tip, self._position_axes())
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,

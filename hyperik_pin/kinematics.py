@@ -11,6 +11,7 @@ import numpy as np
 
 from ._kernels import planar_kinematics, planar_segments
 from ._kernels import reduced_jacobians as _reduced_jacobians
+from ._records import ArrayBlocks
 from .model import RobotModel
 from .stack import FloatArray
 
@@ -128,6 +129,9 @@ class PlanarSegments:
         self.tip_joint = int(tip_joint)
         self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
                                                   else np.asarray(tip_local, dtype=float)))
+        n_seg = self.seg_index.shape[0]
+        self._outputs = ArrayBlocks((((n_seg, 3), np.float64), ((n_seg, 3), np.float64),
+                                     ((3,), np.float64)))
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
@@ -135,8 +139,7 @@ class PlanarSegments:
 
     def with_tip(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(starts, ends, tip position (3,)) at ``q`` [m], in one compiled call."""
-        n_seg, empty = self.seg_index.shape[0], np.empty
-        starts, ends, tip = empty((n_seg, 3)), empty((n_seg, 3)), empty(3)
+        starts, ends, tip = self._outputs.take()
         planar_kinematics(q, self.base, self.steps, self.starts, self.ends, self.seg_index,
                           self.tip, self.tip_joint, starts, ends, tip)
         return starts, ends, tip

@@ -41,7 +41,7 @@ from ._kernels import (
     sphere_pairs,
     sphere_state,
 )
-from ._records import record
+from ._records import ArrayBlocks, record
 from .exceptions import ObstacleError
 from .stack import FloatArray
 
@@ -381,49 +381,6 @@ def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
 _NO_TABLE = np.zeros((0, 0))
 _NO_GUARD = np.zeros(0)
 
-#: Bytes of the sphere kernel's outputs that :class:`_StateArrays` allocates at once.
-STATE_BLOCK_BYTES = 1 << 20
-
-
-class _StateArrays:
-    """Fresh output arrays of :func:`hyperik_pin._kernels.sphere_state` for
-    ``DistanceEngine.state``, allocated for several states at a time.
-
-    Each field is one block of ``count`` states, and each state takes the next row of
-    every block (a view): a state handed out is never written again, as with arrays of its
-    own, at a third of the cost of allocating them one by one. A new block is allocated
-    when one is used up (the old one lives as long as a state that views it).
-    """
-
-    def __init__(self, n_obs: int, n_links: int) -> None:
-        self.shape = (n_obs, n_links)
-        pairs = n_obs * n_links
-        per_state = pairs * (8 + 1 + 8 + 3 * 24 + 2 * 8) + n_obs * (8 + 8 + 8 + 3 * 24)
-        self.count = max(1, min(64, STATE_BLOCK_BYTES // max(per_state, 1)))
-        self._next = self.count
-        self._blocks: tuple[np.ndarray, ...] = ()
-
-    def take(self) -> tuple[np.ndarray, ...]:
-        """(clear, near, index, normals, link points, obstacle points, critical hint,
-        near obstacles, near links, best, link, link point, obstacle point, normal): the
-        shapes of :func:`~hyperik_pin._kernels.sphere_state`'s outputs."""
-        if self._next == self.count:
-            (n_obs, n_links), c, empty = self.shape, self.count, np.empty
-            pairs = n_obs * n_links
-            self._blocks = (
-                empty((c, n_obs, n_links)), empty((c, n_obs, n_links), dtype=bool),
-                empty((c, n_obs, n_links), dtype=np.int64), empty((c, pairs, 3)),
-                empty((c, pairs, 3)), empty((c, pairs, 3)), empty((c, n_obs), dtype=np.int64),
-                empty((c, pairs), dtype=np.int64), empty((c, pairs), dtype=np.int64),
-                empty((c, n_obs)), empty((c, n_obs), dtype=np.int64), empty((c, n_obs, 3)),
-                empty((c, n_obs, 3)), empty((c, n_obs, 3)))
-            self._next = 0
-        i, b = self._next, self._blocks
-        self._next = i + 1
-        return (b[0][i], b[1][i], b[2][i], b[3][i], b[4][i], b[5][i], b[6][i], b[7][i],
-                b[8][i], b[9][i], b[10][i], b[11][i], b[12][i], b[13][i])
-
-
 class DistanceEngine:
     """Computes :class:`PairDistances` for a fixed set of obstacles and links."""
 
@@ -468,7 +425,7 @@ class DistanceEngine:
         self._narrow = ~shell & ~self._closed
         self._any_narrow = bool(self._narrow.any())
         self._any_excluded = bool(self.excluded.any())
-        self._state_arrays: _StateArrays | None = None
+        self._state_arrays: ArrayBlocks | None = None
         # every obstacle round (so in order): the sphere kernel's clearances are the table
         self._all_round = 0 < self._round.size == len(obstacles)
         # ... and every one a sphere without zones: the kernel's pairs, row-major, hold
@@ -687,8 +644,15 @@ class DistanceEngine:
             return state, bool(guard.shape[0]) and any_below_floor(state.pairs.clearance, now,
                                                                    guard)
         pool = self._state_arrays
-        if pool is None or pool.shape != (self._round_centers.shape[0], n_links):
-            pool = self._state_arrays = _StateArrays(self._round_centers.shape[0], n_links)
+        if pool is None:
+            # fresh arrays for each state, in the shapes of sphere_state's outputs
+            n_obs = self._round_centers.shape[0]
+            pairs_at, f, i = n_obs * n_links, np.float64, np.int64
+            pool = self._state_arrays = ArrayBlocks((
+                ((n_obs, n_links), f), ((n_obs, n_links), np.bool_), ((n_obs, n_links), i),
+                ((pairs_at, 3), f), ((pairs_at, 3), f), ((pairs_at, 3), f), ((n_obs,), i),
+                ((pairs_at,), i), ((pairs_at,), i), ((n_obs,), f), ((n_obs,), i),
+                ((n_obs, 3), f), ((n_obs, 3), f), ((n_obs, 3), f)))
         (clear, near, index, normals, p_link, p_obs, critical, near_obs, near_links, best, link,
          link_point, obstacle_point, normal) = pool.take()
         m, m_near, below = sphere_state(
