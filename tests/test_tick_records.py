@@ -1,0 +1,249 @@
+"""What the lean tick hands out (issue 5): records made without ``__init__``, arrays taken
+from blocks, the planar tip, the level statuses decided in the compiled call, the landing
+test in the sphere kernel and the small matrix products. Each against the plain version."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import hyperik_pin as hk
+from hyperik_pin._kernels import (
+    STATUS_DEGRADED,
+    STATUS_EMPTY,
+    STATUS_INFEASIBLE,
+    STATUS_OK,
+    _mm,
+    _mv,
+    any_below_floor,
+    level_figures,
+)
+from hyperik_pin._records import ArrayBlocks, record
+from hyperik_pin.controller import TickReport
+from hyperik_pin.kinematics import Kinematics
+from hyperik_pin.obstacles import DistanceEngine, Obstacle, ObstacleState, PairDistances
+from hyperik_pin.solvers.base import Solution
+from hyperik_pin.solvers.recursive import level_status
+from hyperik_pin.tasks import PoseTask
+
+
+def _spheres(rng: np.random.Generator, kin: Kinematics, count: int, planar: bool,
+             link_radius: np.ndarray) -> tuple[Obstacle, ...]:
+    """Spheres 0.02-0.3 m off random points of the body (several within d_i)."""
+    obstacles: list[Obstacle] = []
+    while len(obstacles) < count:
+        link = int(rng.integers(kin.segment_start.shape[0]))
+        point = kin.segment_start[link] + rng.random() * (kin.segment_end[link]
+                                                           - kin.segment_start[link])
+        radius = float(rng.uniform(0.05, 0.3))
+        direction = rng.normal(size=3)
+        if planar:
+            direction[1] = 0.0
+        direction /= np.linalg.norm(direction)
+        candidate = Obstacle(f"s{len(obstacles)}", "repulsive_sphere",
+                             point + direction * (radius + 0.02 + rng.uniform(0.02, 0.3)),
+                             0.05, 0.15, radius=radius)
+        engine = DistanceEngine((candidate,), link_radius)
+        if np.min(engine.compute(kin.segment_start, kin.segment_end).clearance) > 0.0:
+            obstacles.append(candidate)
+    return tuple(obstacles)
+
+
+def _run(make_random_snake, random_q, seed: int, plane: str, method: str, ticks: int
+         ) -> tuple[list[TickReport], list[ObstacleState], hk.Controller]:
+    """A closed loop of ``ticks`` ticks in a world of spheres; the reports and states."""
+    rng = np.random.default_rng(seed)
+    robot = make_random_snake(rng, plane)
+    q = random_q(rng, robot, margin=0.15)
+    kin = Kinematics(robot)
+    kin.update(q)
+    obstacles = _spheres(rng, kin, 4, plane == "xz", robot.segments.radius)
+    start = kin.tip_position.copy()
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return start + np.array([0.05 * np.sin(t), 0.0, 0.05 * (1 - np.cos(t))]), np.zeros(3)
+
+    controller = hk.Controller(robot, obstacles, target, method,
+                               pose_task=PoseTask(position_axes=(0, 2)) if plane == "xz"
+                               else None)
+    controller.check_start(q)
+    reports, states = [], []
+    for k in range(ticks):
+        qdot, report = controller.step(q, 0.01 * k)
+        q = controller.integrate(q, qdot)
+        reports.append(report)
+        assert controller.last_state is not None
+        states.append(controller.last_state)
+    return reports, states, controller
+
+
+def _assert_same_as_init(obj: object) -> None:
+    """``obj`` has exactly its dataclass's fields, and ``__init__`` on them gives the same
+    object (field by field, by identity)."""
+    names = [f.name for f in dataclasses.fields(obj)]  # type: ignore[arg-type]
+    assert list(vars(obj)) == names
+    rebuilt = type(obj)(**{name: getattr(obj, name) for name in names})
+    assert all(getattr(rebuilt, name) is getattr(obj, name) for name in names)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(obj, names[0], None)
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+def test_tick_records_are_what_their_init_makes(make_random_snake, random_q, method: str,
+                                                plane: str) -> None:
+    reports, states, controller = _run(make_random_snake, random_q, 3, plane, method, 5)
+    assert controller._fixed_inputs().compiled
+    for report, state in zip(reports, states, strict=True):
+        for obj in (report, report.solution, state, state.pairs):
+            _assert_same_as_init(obj)
+        # the pairs' cached properties still work on a record
+        assert state.pairs.near_pairs() is state.pairs.near_pairs()
+
+
+def test_record_needs_a_frozen_dataclass_s_fields() -> None:
+    solution = record(Solution, {"qdot": np.zeros(2), "levels": (), "saturated": np.zeros(2)})
+    assert solution == Solution(solution.qdot, (), solution.saturated)
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_arrays_a_tick_hands_out_are_never_written_again(make_random_snake, random_q,
+                                                         method: str) -> None:
+    """More ticks than one block holds: every report's and state's arrays keep the values
+    they had when their tick returned."""
+    rng = np.random.default_rng(11)
+    robot = make_random_snake(rng, "xz")
+    q = random_q(rng, robot, margin=0.15)
+    kin = Kinematics(robot)
+    kin.update(q)
+    obstacles = _spheres(rng, kin, 3, True, robot.segments.radius)
+    start = kin.tip_position.copy()
+    controller = hk.Controller(robot, obstacles,
+                               lambda t: (start + np.array([0.1 * np.sin(t), 0.0, 0.0]),
+                                          np.array([0.1 * np.cos(t), 0.0, 0.0])),
+                               method, pose_task=PoseTask(position_axes=(0, 2)))
+    kept: list[tuple[list[np.ndarray], list[np.ndarray]]] = []
+    ticks = 2 * controller._outputs.count + 5
+    for k in range(ticks):
+        qdot, report = controller.step(q, 0.01 * k)
+        q = controller.integrate(q, qdot)
+        state = controller.last_state
+        assert state is not None
+        arrays = [qdot, report.tip_position, report.clearance, report.critical_link,
+                  report.joint_activation, report.obstacle_activation, report.solution.saturated,
+                  state.link_point, state.obstacle_point, state.normal, state.pairs.clearance,
+                  state.pairs.near, state.pairs.point_index, state.pairs.pair_link_points,
+                  state.pairs.pair_normals, *state.pairs.near_pairs()]
+        kept.append((arrays, [a.copy() for a in arrays]))
+    assert ticks > controller.distances._state_arrays.count  # type: ignore[union-attr]
+    for arrays, copies in kept:
+        for array, copy in zip(arrays, copies, strict=True):
+            np.testing.assert_array_equal(array, copy)
+
+
+def test_array_blocks_hand_out_each_array_once() -> None:
+    blocks = ArrayBlocks((((2, 3), np.float64), ((4,), np.bool_)), block_bytes=100)
+    taken: list[np.ndarray] = []
+    for _ in range(3 * blocks.count + 1):
+        a, b = blocks.take()
+        assert a.shape == (2, 3) and a.dtype == np.float64 and a.flags.c_contiguous
+        assert b.shape == (4,) and b.dtype == np.bool_ and b.flags.c_contiguous
+        assert not any(np.shares_memory(new, old) for new in (a, b) for old in taken)
+        taken += [a, b]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_planar_tip_equals_pinocchio(make_random_snake, random_q, seed: int) -> None:
+    """The tip position that comes with the planar segments, and the rotation read on
+    demand, equal Pinocchio's placement of the tip frame, tick after tick."""
+    rng = np.random.default_rng(70 + seed)
+    robot = make_random_snake(rng, "xz")
+    kin = Kinematics(robot)
+    assert kin._planar is not None and kin._planar.tip_joint >= 0
+    data = robot.model.createData()
+    for k in range(6):
+        q = random_q(rng, robot)
+        kin.update(q)
+        pin.framesForwardKinematics(robot.model, data, q)
+        placement = data.oMf[robot.tip_frame_id]
+        np.testing.assert_allclose(kin.tip_position, placement.translation, atol=1e-12)
+        position = kin.tip_position
+        if k % 2:  # read the rotation on odd ticks only: a stale one is never returned
+            np.testing.assert_allclose(kin.tip_rotation, placement.rotation, atol=1e-12)
+            assert kin.tip_position is position
+        np.testing.assert_allclose(kin.tip_jacobian(), pin.computeFrameJacobian(
+            robot.model, data, q, robot.tip_frame_id, pin.LOCAL_WORLD_ALIGNED), atol=1e-12)
+
+
+def test_level_statuses_equal_the_python_rule() -> None:
+    """The statuses the compiled call decides against ``level_status`` and the inequality
+    rule ``RecursiveSolver.solution`` applied before, with NaN and empty levels."""
+    rng = np.random.default_rng(5)
+    names = {STATUS_OK: "ok", STATUS_EMPTY: "empty", STATUS_DEGRADED: "degraded",
+             STATUS_INFEASIBLE: "infeasible"}
+    for _ in range(300):
+        k = int(rng.integers(1, 5))
+        eq_rows = rng.integers(0, 3, k)
+        in_rows = rng.integers(0, 3, k)
+        eq_off = np.concatenate([[0], np.cumsum(eq_rows)]).astype(np.int64)
+        in_off = np.concatenate([[0], np.cumsum(in_rows)]).astype(np.int64)
+        residual = rng.choice([0.0, 1e-7, 1e-5, 1e-3, np.nan], k)
+        target = rng.choice([0.0, 0.5, 20.0], k)
+        slack = rng.choice([0.0, 1e-10, 1e-6, 1e-2, np.nan], k)
+        acted = rng.integers(0, 3, k)
+        ranks = rng.integers(0, 3, k)
+        figures, levels = np.empty((k, 3)), np.empty((k, 4), dtype=np.int64)
+        level_figures(eq_off, in_off, acted, ranks, rng.random(k), rng.random(k), residual,
+                      target, slack, 1e-9, 1e-3, figures, levels)
+        for j in range(k):
+            rows = int(eq_rows[j] + in_rows[j])
+            status, res = level_status(residual[j], target[j], rows), residual[j]
+            if in_rows[j]:
+                if slack[j] > 1e-3:
+                    status = "infeasible"
+                elif slack[j] > 1e-9 and status == "ok":
+                    status = "degraded"
+                res = max(res, slack[j])
+            assert names[int(levels[j, 3])] == status
+            assert levels[j, :3].tolist() == [rows, acted[j], ranks[j]]
+            np.testing.assert_equal(figures[j, 2], res)
+
+
+def test_small_products_equal_numpy() -> None:
+    rng = np.random.default_rng(8)
+    for m, k, p in [(3, 13, 13), (13, 3, 13), (1, 13, 13), (2, 1, 5), (0, 4, 3), (4, 0, 3),
+                    (12, 50, 50), (20, 30, 40)]:
+        a, b, x = rng.normal(size=(m, k)), rng.normal(size=(k, p)), rng.normal(size=k)
+        a[rng.random(a.shape) < 0.2] = 0.0  # the loops skip zeros
+        np.testing.assert_allclose(_mm(a, b), a @ b, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(_mv(a, x), a @ x, rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("spheres_only", [True, False])
+def test_landing_test_equals_the_floor_test(make_random_snake, random_q,
+                                            spheres_only: bool) -> None:
+    """``DistanceEngine.landing``'s answer is ``any_below_floor`` of its own table, in the
+    sphere kernel's call and in the general path; bad shapes are refused."""
+    rng = np.random.default_rng(21)
+    robot = make_random_snake(rng, "xz")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot, margin=0.15))
+    obstacles = _spheres(rng, kin, 3, True, robot.segments.radius)
+    if not spheres_only:
+        obstacles += (Obstacle("floor", "half_space", np.array([0.0, 0.0, -5.0]), 0.05, 0.15,
+                               normal=np.array([0.0, 0.0, 1.0])),)
+    engine = DistanceEngine(obstacles, robot.segments.radius)
+    for _ in range(20):
+        kin.update(random_q(rng, robot, margin=0.15))
+        now = engine.state(kin.segment_start, kin.segment_end).pairs.clearance
+        kin.update(random_q(rng, robot, margin=0.15))
+        guard = rng.uniform(0.0, 0.3, len(obstacles))
+        state, below = engine.landing(kin.segment_start, kin.segment_end, now, guard)
+        assert below == any_below_floor(state.pairs.clearance, now, guard)
+        plain = engine.state(kin.segment_start, kin.segment_end)
+        np.testing.assert_array_equal(state.pairs.clearance, plain.pairs.clearance)
+    with pytest.raises(ValueError, match="landing"):
+        engine.landing(kin.segment_start, kin.segment_end, now[:, :-1], guard)
