@@ -24,7 +24,7 @@ from hyperik_pin._kernels import (
 from hyperik_pin._records import ArrayBlocks, record
 from hyperik_pin.controller import TickReport
 from hyperik_pin.kinematics import Kinematics
-from hyperik_pin.obstacles import DistanceEngine, Obstacle, ObstacleState, PairDistances
+from hyperik_pin.obstacles import DistanceEngine, Obstacle, ObstacleState
 from hyperik_pin.solvers.base import Solution
 from hyperik_pin.solvers.recursive import level_status
 from hyperik_pin.tasks import PoseTask
