@@ -353,20 +353,26 @@ def hqp_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
              obstacle_gain: float, damper_gain: float, tip_jacobian: np.ndarray,
              axes: np.ndarray, tip: np.ndarray, target_position: np.ndarray,
              target_velocity: np.ndarray, pose_gain: float, tolerance: float,
-             rank_tolerance: float, active_tolerance: float,
-             dual_tolerance: float):  # type: ignore[no-untyped-def]
+             rank_tolerance: float, active_tolerance: float, dual_tolerance: float,
+             out_qdot: np.ndarray, out_bounds: np.ndarray, out_alpha: np.ndarray,
+             out_saturated: np.ndarray, out_near_clear: np.ndarray,
+             out_near_j: np.ndarray):  # type: ignore[no-untyped-def]
     """The solve of one ``hqp`` tick with the default tasks, in one call:
     :func:`hyperik_pin._kernels.joint_bounds`, :func:`hyperik_pin._kernels.stack_rows`
     (the near pairs' dampers, the tip), :func:`hqp_cascade`, and
     :func:`hyperik_pin._kernels.closing_in` on the result.
 
+    Into the caller's arrays (a returned array costs about a microsecond): ``out_qdot``
+    (n,); ``out_bounds`` (3, n), the bounds' lower, upper and activation; ``out_alpha``
+    (O,), each obstacle's activation; ``out_saturated`` (n,), the joints at a bound;
+    ``out_near_clear`` and ``out_near_j``, of which the first m rows are the m near pairs'
+    clearance and J_d.
+
     Returns:
-        (code, qdot, the bounds' lower, upper and activation as rows of (3, n), each
-        obstacle's activation (O,), the near pairs' clearance (m,) and J_d (m, n), then
-        :func:`hqp_cascade`'s figures, joints at a bound, bound counts, memory (remembered,
-        memory_q, memory_slack, ids, id_off), the inequality offsets, and the check).
-        When ``code`` is :data:`HANDED_OVER` only the bounds, the activations and the near
-        pairs mean anything.
+        (code, then :func:`hqp_cascade`'s figures, bound counts and memory (remembered,
+        memory_q, memory_slack, ids, id_off; the controller keeps them across ticks), the
+        inequality offsets, and the check). When ``code`` is :data:`HANDED_OVER` only the
+        bounds, the activations and the near pairs mean anything.
     """
     bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
                           max_velocity, dt, limit_gain, smooth)
@@ -382,5 +388,11 @@ def hqp_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
                            dual_tolerance)
     infeasible = code == SOLVED and closing_in(near_clear, near_j, near_obs, critical, qdot,
                                                dt)
-    return (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
-            remembered, memory_q, memory_slack, ids, id_off, in_off, infeasible)
+    out_qdot[:] = qdot
+    out_bounds[:] = bounds
+    out_alpha[:] = alpha
+    out_saturated[:] = saturated
+    out_near_clear[:near_clear.shape[0]] = near_clear
+    out_near_j[:near_j.shape[0]] = near_j
+    return (code, figures, bound_counts, remembered, memory_q, memory_slack, ids, id_off,
+            in_off, infeasible)

@@ -476,11 +476,15 @@ class Controller:
                     bool(closing), bool(finite), work.error.item())
         qp = cast(HierarchicalQPSolver, self.solver)
         if qp.compiled and qp.use_active_set:
-            (code, qdot, bounds, alpha, near_clear, near_j, figures, saturated, bound_counts,
-             remembered, memory_q, memory_slack, ids, id_off, in_off, closing) = hqp_tick(  # type: ignore[call-arg]
+            qdot, bounds, alpha, saturated = self._outputs.take()
+            work = self._workspace(obs.size)
+            (code, figures, bound_counts, remembered, memory_q, memory_slack, ids, id_off,
+             in_off, closing) = hqp_tick(  # type: ignore[call-arg]
                 *limits, *near, *tip, qp.tolerance, qp.rank_tolerance, qp.active_tolerance,
-                qp.dual_tolerance)
-            self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
+                qp.dual_tolerance, qdot, bounds, alpha, saturated, work.near_clear,
+                work.near_j)
+            self._near = _NEAR_IN_WORKSPACE if obs.size else None
+            self._near_of = (obs, links)
             if code == SOLVED:
                 solution = qp.cascade_solution(qdot, figures, saturated, bound_counts,
                                                remembered, memory_q, memory_slack, ids, id_off,
