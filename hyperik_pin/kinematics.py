@@ -167,8 +167,10 @@ class Kinematics:
         self.segment_end: FloatArray = np.zeros((segs.count, 3))
         self.tip_position: FloatArray = np.zeros(3)
         self._tip_rotation: FloatArray = np.eye(3)
-        self._tip_jacobian: FloatArray = np.zeros((6, robot.nv))
+        self._tip_jacobian: FloatArray | None = np.zeros((6, robot.nv))
         self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
+        # data.J: Pinocchio's joint Jacobians, one view of the same memory for good
+        self._joint_jacobian_view = np.reshape(self.data.J, (6, robot.nv))
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
         self._world_aligned = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -193,15 +195,10 @@ class Kinematics:
         model, data = self.robot.model, self.data
         self.q = np.array(q, dtype=float) if copy else q
         pin.computeJointJacobians(model, data, self.q)
-        tip_frame = self.robot.tip_frame_id
-        # eigenpy returns (6,) for a one-joint robot
-        self._tip_jacobian = pin.getFrameJacobian(model, data, tip_frame, self._world_aligned)
+        self._tip_jacobian = None  # formed when read (tip_jacobian)
         # world-frame joint Jacobians, [v at the world origin; omega], (6, nv): a view of
         # Pinocchio's data, valid until the next update
-        self.joint_jacobian = data.J
-        if model.nv == 1:
-            self._tip_jacobian = np.reshape(self._tip_jacobian, (6, 1))
-            self.joint_jacobian = np.reshape(self.joint_jacobian, (6, 1))
+        self.joint_jacobian = self._joint_jacobian_view
         if self._planar is not None and self._planar.tip_joint >= 0:
             # the tip's rotation only when it is read (:attr:`tip_rotation`)
             self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(self.q)
@@ -267,7 +264,13 @@ class Kinematics:
                 np.einsum("lij,lj->li", rotations, segs.end_local) + translations)
 
     def tip_jacobian(self) -> FloatArray:
-        """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv)."""
+        """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv)
+        (Pinocchio's, formed on the first call after :meth:`update`)."""
+        if self._tip_jacobian is None:
+            jacobian = self._pin.getFrameJacobian(self.robot.model, self.data,
+                                                  self.robot.tip_frame_id, self._world_aligned)
+            # eigenpy returns (6,) for a one-joint robot
+            self._tip_jacobian = np.reshape(jacobian, (6, self.robot.nv))
         return self._tip_jacobian
 
     def reduced_jacobians(self, points: FloatArray, links: np.ndarray,
