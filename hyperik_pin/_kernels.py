@@ -290,10 +290,9 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.zeros((m, p))
     for i in range(m):
         for r in range(k):
-            x = a[i, r]
-            if x != 0.0:
-                for j in range(p):
-                    out[i, j] += x * b[r, j]
+            x = a[i, r]  # no skip of zeros: 0 * inf must stay NaN, as in BLAS
+            for j in range(p):
+                out[i, j] += x * b[r, j]
     return out
 
 

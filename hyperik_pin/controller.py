@@ -251,6 +251,10 @@ class Controller:
         self.distances = DistanceEngine(obstacles, robot.segments.radius)
         self.locked = (np.zeros(robot.nv, dtype=bool) if locked_joints is None
                        else np.asarray(locked_joints, dtype=bool))
+        if self.locked.shape != (robot.nv,):
+            raise ConfigError("<controller>", "locked_joints",
+                              f"must be {robot.nv} booleans, one per joint, got shape "
+                              f"{self.locked.shape}")
         self.joint_task = JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
                                          s.joint_limit_gain, s.max_joint_velocity,
                                          s.joint_limit_activation, self.locked)
@@ -276,6 +280,7 @@ class Controller:
         #: ``False`` makes every tick take :meth:`build_problem`.
         self.use_compiled_rows = True
         self._work: _Workspace | None = None
+        self._plain_integrate = type(self).integrate is Controller.integrate
         #: fresh qdot, bounds (3, n), obstacle activations and saturated joints per tick
         n = robot.nv
         self._outputs = ArrayBlocks((((n,), np.float64), ((3, n), np.float64),
@@ -621,10 +626,13 @@ class Controller:
         tick, and whether a pair lands below ``min(now, guard)``
         (:meth:`DistanceEngine.landing`)."""
         robot, kin = self.robot, self.kinematics
-        if qdot.shape != q.shape or qdot.dtype != np.float64:
-            raise SolverError(f"{self.method}: qdot must be {q.shape[0]} float64 velocities, "
-                              f"got {qdot.dtype} of shape {qdot.shape}")
-        q_next = euler_step(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
+        qdot = np.asarray(qdot, dtype=np.float64)
+        if qdot.shape != q.shape:
+            raise SolverError(f"{self.method}: qdot must be {q.shape[0]} velocities, got shape "
+                              f"{qdot.shape}")
+        # the Euler step of integrate, in one compiled loop unless a subclass has its own
+        q_next = (euler_step(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
+                  if self._plain_integrate else self.integrate(q, qdot))
         kin.update(q_next, copy=False)  # a fresh array of our own
         if now is None or guard is None:
             return q_next, self.distances.state(kin.segment_start, kin.segment_end), False

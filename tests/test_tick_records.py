@@ -217,9 +217,11 @@ def test_small_products_equal_numpy() -> None:
     for m, k, p in [(3, 13, 13), (13, 3, 13), (1, 13, 13), (2, 1, 5), (0, 4, 3), (4, 0, 3),
                     (12, 50, 50), (20, 30, 40)]:
         a, b, x = rng.normal(size=(m, k)), rng.normal(size=(k, p)), rng.normal(size=k)
-        a[rng.random(a.shape) < 0.2] = 0.0  # the loops skip zeros
+        a[rng.random(a.shape) < 0.2] = 0.0
         np.testing.assert_allclose(_mm(a, b), a @ b, rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(_mv(a, x), a @ x, rtol=1e-13, atol=1e-13)
+    # a zero times inf or NaN is NaN, as in BLAS
+    assert np.isnan(_mm(np.array([[0.0, 1.0]]), np.array([[np.inf, np.nan], [1.0, 1.0]]))).all()
 
 
 @pytest.mark.parametrize("spheres_only", [True, False])
@@ -247,3 +249,30 @@ def test_landing_test_equals_the_floor_test(make_random_snake, random_q,
         np.testing.assert_array_equal(state.pairs.clearance, plain.pairs.clearance)
     with pytest.raises(ValueError, match="landing"):
         engine.landing(kin.segment_start, kin.segment_end, now[:, :-1], guard)
+
+
+def test_a_custom_float32_solver_and_bad_task_inputs(make_random_snake, random_q) -> None:
+    """Found in review: a solver returning float32 still gets its step checked; an axis
+    out of 0..2 and locked joints of the wrong length are refused by name."""
+    rng = np.random.default_rng(31)
+    robot = make_random_snake(rng, "xz")
+    q = random_q(rng, robot, margin=0.15)
+    kin = Kinematics(robot)
+    kin.update(q)
+    obstacles = _spheres(rng, kin, 2, True, robot.segments.radius)
+    tip = kin.tip_position.copy()
+    controller = hk.Controller(robot, obstacles, lambda t: (tip, np.zeros(3)), "dls")
+    solve = controller.solver.solve
+
+    def float32_solve(problem):  # type: ignore[no-untyped-def]
+        solution = solve(problem)
+        return dataclasses.replace(solution, qdot=solution.qdot.astype(np.float32))
+
+    controller.solver.solve = float32_solve  # type: ignore[method-assign]
+    qdot, report = controller.step(q, 0.0)
+    assert qdot.shape == (robot.nv,) and report.step_scale <= 1.0
+    with pytest.raises(hk.ConfigError, match="position_axes"):
+        PoseTask(position_axes=(0, 7))
+    with pytest.raises(hk.ConfigError, match="locked_joints"):
+        hk.Controller(robot, obstacles, lambda t: (tip, np.zeros(3)), "exact",
+                      locked_joints=np.zeros(robot.nv + 1, dtype=bool))

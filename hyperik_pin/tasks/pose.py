@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..exceptions import ConfigError
 from ..kinematics import Kinematics
 from ..stack import EqualityRows, FloatArray
 
@@ -39,6 +40,19 @@ class PoseTask:
     gain: float = 10.0
     orientation: str | None = None
     orientation_target: FloatArray | float | None = None
+
+    def __post_init__(self) -> None:
+        axes = self.position_axes
+        if not (isinstance(axes, tuple) and all(
+                isinstance(a, int | np.integer) and not isinstance(a, bool) and 0 <= a <= 2
+                for a in axes) and len(set(axes)) == len(axes)):
+            raise ConfigError("<pose task>", "position_axes",
+                              f"must be a tuple of distinct world axes 0 (x), 1 (y), 2 (z), "
+                              f"got {axes!r}")
+        if self.orientation not in (None, "heading", "full"):
+            raise ConfigError("<pose task>", "orientation",
+                              f"{self.orientation!r} is not valid; choose None, 'heading' or "
+                              f"'full'")
 
     def error(self, kin: Kinematics, target_position: FloatArray) -> PoseError:
         axes = list(self.position_axes)
