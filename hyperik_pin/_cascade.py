@@ -31,6 +31,7 @@ from ._kernels import (
     check_level_rows,
     closing_in,
     complement_basis,
+    hand_out,
     joint_bounds,
     keeps_rows,
     least_squares_active_set,
@@ -388,11 +389,7 @@ def hqp_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
                            dual_tolerance)
     infeasible = code == SOLVED and closing_in(near_clear, near_j, near_obs, critical, qdot,
                                                dt)
-    out_qdot[:] = qdot
-    out_bounds[:] = bounds
-    out_alpha[:] = alpha
-    out_saturated[:] = saturated
-    out_near_clear[:near_clear.shape[0]] = near_clear
-    out_near_j[:near_j.shape[0]] = near_j
+    hand_out(qdot, bounds, alpha, saturated, near_clear, near_j, out_qdot, out_bounds,
+             out_alpha, out_saturated, out_near_clear, out_near_j)
     return (code, figures, bound_counts, remembered, memory_q, memory_slack, ids, id_off,
             in_off, infeasible)

@@ -1137,6 +1137,21 @@ def solve_recursive_figures(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray
 
 
 @njit(cache=True)
+def hand_out(qdot: np.ndarray, bounds: np.ndarray, alpha: np.ndarray, saturated: np.ndarray,
+             near_clear: np.ndarray, near_j: np.ndarray, out_qdot: np.ndarray,
+             out_bounds: np.ndarray, out_alpha: np.ndarray, out_saturated: np.ndarray,
+             out_near_clear: np.ndarray, out_near_j: np.ndarray) -> None:
+    """A tick kernel's results into the caller's arrays (:func:`recursive_tick`,
+    ``_cascade.hqp_tick``): the near pairs' into the first m rows of theirs."""
+    out_qdot[:] = qdot
+    out_bounds[:] = bounds
+    out_alpha[:] = alpha
+    out_saturated[:] = saturated
+    out_near_clear[:near_clear.shape[0]] = near_clear
+    out_near_j[:near_j.shape[0]] = near_j
+
+
+@njit(cache=True)
 def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
                    middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
                    max_velocity: float, dt: float, limit_gain: float, smooth: bool,
@@ -1186,12 +1201,8 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     level_figures(eq_off, in_off, acted, ranks, smins, damps, residual, target_norm, slack,
                   inequality_tolerance, infeasible_tolerance, out_figures, out_levels)
     infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)
-    out_qdot[:] = qdot
-    out_bounds[:] = bounds
-    out_alpha[:] = alpha
-    out_saturated[:] = saturated
-    out_near_clear[:near_clear.shape[0]] = near_clear
-    out_near_j[:near_j.shape[0]] = near_j
+    hand_out(qdot, bounds, alpha, saturated, near_clear, near_j, out_qdot, out_bounds,
+             out_alpha, out_saturated, out_near_clear, out_near_j)
     out_counts[0], out_counts[1], out_counts[2], out_counts[3] = passes, n_sat, finite, infeasible
     out_counts[4] = all_finite(qdot)
     out_error[0] = axes_distance(target_position, tip, axes)

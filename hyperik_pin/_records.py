@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
+import numpy as np
+
 T = TypeVar("T")
 
 _new = object.__new__
@@ -41,9 +43,6 @@ class ArrayBlocks:
 
     def __init__(self, shapes: tuple[tuple[tuple[int, ...], Any], ...],
                  block_bytes: int = 1 << 20) -> None:
-        import numpy as np
-
-        self._np = np
         self.shapes = tuple((tuple(shape), np.dtype(dtype)) for shape, dtype in shapes)
         per_take = sum(int(np.prod(shape)) * dtype.itemsize for shape, dtype in self.shapes)
         self.count = max(1, min(64, block_bytes // max(per_take, 1)))
@@ -53,7 +52,7 @@ class ArrayBlocks:
     def take(self) -> tuple[Any, ...]:
         """One array of each shape, none of them handed out before."""
         if self._next == self.count:
-            empty, c = self._np.empty, self.count
+            empty, c = np.empty, self.count
             self._blocks = tuple(empty((c, *shape), dtype) for shape, dtype in self.shapes)
             self._next = 0
         i = self._next

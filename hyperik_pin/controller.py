@@ -287,8 +287,6 @@ class Controller:
                                      ((len(obstacles),), np.float64), ((n,), np.bool_)))
         self._fixed: _FixedInputs | None = None
         self._near_of: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64),) * 2
-        self._axes_of: tuple[int, ...] | None = None
-        self._axes = np.zeros(0, dtype=np.int64)
 
     @property
     def compiled_rows(self) -> bool:
@@ -558,16 +556,8 @@ class Controller:
         fixed = self._fixed = _FixedInputs(
             joints, task, self.obstacle_guard_task, pose, self.settings, self.solver,
             self.method, self.use_compiled_rows, compiled, limits, obstacles,
-            self._position_axes(), float(pose.gain))
+            np.array(pose.position_axes, dtype=np.int64), float(pose.gain))
         return fixed
-
-    def _position_axes(self) -> np.ndarray:
-        """The tip task's position axes as an int64 array, formed again only when the
-        task's tuple is replaced."""
-        if self.pose_task.position_axes is not self._axes_of:
-            self._axes_of = self.pose_task.position_axes
-            self._axes = np.array(self._axes_of, dtype=np.int64)
-        return self._axes
 
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
         """One control tick: joint velocity [rad/s] and the tick's report."""
@@ -597,7 +587,7 @@ class Controller:
         # the report takes them as they are
         tip = self.kinematics.tip_position
         if err is None:
-            err = axes_distance(target_pos, tip, self._position_axes())
+            err = axes_distance(target_pos, tip, fixed.axes)
         scale, landed_clear = 1.0, True
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,

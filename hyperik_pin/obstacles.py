@@ -381,6 +381,7 @@ def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:
 _NO_TABLE = np.zeros((0, 0))
 _NO_GUARD = np.zeros(0)
 
+
 class DistanceEngine:
     """Computes :class:`PairDistances` for a fixed set of obstacles and links."""
 

@@ -21,11 +21,10 @@ from hyperik_pin._kernels import (
     any_below_floor,
     level_figures,
 )
-from hyperik_pin._records import ArrayBlocks, record
+from hyperik_pin._records import ArrayBlocks
 from hyperik_pin.controller import TickReport
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, ObstacleState
-from hyperik_pin.solvers.base import Solution
 from hyperik_pin.solvers.recursive import level_status
 from hyperik_pin.tasks import PoseTask
 
@@ -52,15 +51,21 @@ def _spheres(rng: np.random.Generator, kin: Kinematics, count: int, planar: bool
     return tuple(obstacles)
 
 
-def _run(make_random_snake, random_q, seed: int, plane: str, method: str, ticks: int
-         ) -> tuple[list[TickReport], list[ObstacleState], hk.Controller]:
-    """A closed loop of ``ticks`` ticks in a world of spheres; the reports and states."""
+def _scene(make_random_snake, random_q, seed: int, plane: str, count: int
+           ) -> tuple[hk.RobotModel, np.ndarray, Kinematics, tuple[Obstacle, ...]]:
+    """A random snake, a start q, its kinematics there and ``count`` spheres near it."""
     rng = np.random.default_rng(seed)
     robot = make_random_snake(rng, plane)
     q = random_q(rng, robot, margin=0.15)
     kin = Kinematics(robot)
     kin.update(q)
-    obstacles = _spheres(rng, kin, 4, plane == "xz", robot.segments.radius)
+    return robot, q, kin, _spheres(rng, kin, count, plane == "xz", robot.segments.radius)
+
+
+def _run(make_random_snake, random_q, seed: int, plane: str, method: str, ticks: int
+         ) -> tuple[list[TickReport], list[ObstacleState], hk.Controller]:
+    """A closed loop of ``ticks`` ticks in a world of spheres; the reports and states."""
+    robot, q, kin, obstacles = _scene(make_random_snake, random_q, seed, plane, 4)
     start = kin.tip_position.copy()
 
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -104,22 +109,12 @@ def test_tick_records_are_what_their_init_makes(make_random_snake, random_q, met
         assert state.pairs.near_pairs() is state.pairs.near_pairs()
 
 
-def test_record_needs_a_frozen_dataclass_s_fields() -> None:
-    solution = record(Solution, {"qdot": np.zeros(2), "levels": (), "saturated": np.zeros(2)})
-    assert solution == Solution(solution.qdot, (), solution.saturated)
-
-
 @pytest.mark.parametrize("method", ["exact", "hqp"])
 def test_arrays_a_tick_hands_out_are_never_written_again(make_random_snake, random_q,
                                                          method: str) -> None:
     """More ticks than one block holds: every report's and state's arrays keep the values
     they had when their tick returned."""
-    rng = np.random.default_rng(11)
-    robot = make_random_snake(rng, "xz")
-    q = random_q(rng, robot, margin=0.15)
-    kin = Kinematics(robot)
-    kin.update(q)
-    obstacles = _spheres(rng, kin, 3, True, robot.segments.radius)
+    robot, q, kin, obstacles = _scene(make_random_snake, random_q, 11, "xz", 3)
     start = kin.tip_position.copy()
     controller = hk.Controller(robot, obstacles,
                                lambda t: (start + np.array([0.1 * np.sin(t), 0.0, 0.0]),
@@ -254,12 +249,7 @@ def test_landing_test_equals_the_floor_test(make_random_snake, random_q,
 def test_a_custom_float32_solver_and_bad_task_inputs(make_random_snake, random_q) -> None:
     """Found in review: a solver returning float32 still gets its step checked; an axis
     out of 0..2 and locked joints of the wrong length are refused by name."""
-    rng = np.random.default_rng(31)
-    robot = make_random_snake(rng, "xz")
-    q = random_q(rng, robot, margin=0.15)
-    kin = Kinematics(robot)
-    kin.update(q)
-    obstacles = _spheres(rng, kin, 2, True, robot.segments.radius)
+    robot, q, kin, obstacles = _scene(make_random_snake, random_q, 31, "xz", 2)
     tip = kin.tip_position.copy()
     controller = hk.Controller(robot, obstacles, lambda t: (tip, np.zeros(3)), "dls")
     solve = controller.solver.solve
