@@ -466,24 +466,31 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
                        proj: np.ndarray) -> np.ndarray:
     """``Σ w_i u_i u_iᵀ N`` over the rows of ``diag(h)⁻¹ a N`` made orthonormal in order of
     decreasing share (Gram-Schmidt, ties in row order); see ``RecursiveSolver.solve``."""
-    n = proj.shape[1]
     on = np.flatnonzero(weights > 0.0)
-    k = on.shape[0]
-    rows = np.empty((k, a.shape[1]))
-    for j in range(k):
+    rows = np.empty((on.shape[0], a.shape[1]))
+    for j in range(on.shape[0]):
         for c in range(a.shape[1]):
             rows[j, c] = a[on[j], c] / weights[on[j]]
-    rows = _mm(rows, proj)
+    return _shared_projector(_mm(rows, proj), share[on], proj)
+
+
+@njit(cache=True)
+def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray) -> np.ndarray:
+    """:func:`weighted_projector` from its rows already in the null space (k, n) and their
+    shares (k,): ``Σ w_i u_i (u_iᵀ N)``, a sum of k outer products (2 k n² multiply-adds,
+    where forming the n x n sum first and then multiplying by N takes n³ more)."""
+    n = proj.shape[1]
+    k = rows.shape[0]
     order = np.arange(k)  # stable insertion sort by decreasing share
     for j in range(1, k):
         item = order[j]
         i = j - 1
-        while i >= 0 and share[on[order[i]]] < share[on[item]]:
+        while i >= 0 and share[order[i]] < share[item]:
             order[i + 1] = order[i]
             i -= 1
         order[i + 1] = item
-    removed = np.zeros((n, n))
     basis = np.empty((k, n))
+    kept = np.empty(k)
     u = np.empty(n)
     count = 0
     for row in order:
@@ -498,12 +505,14 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
             continue
         for c in range(n):
             basis[count, c] = u[c] / norm
-        w = share[on[row]]
-        for r in range(n):
-            for c in range(n):
-                removed[r, c] += w * basis[count, r] * basis[count, c]
+        kept[count] = share[row]
         count += 1
-    return _mm(removed, proj)
+    basis = basis[:count]
+    weighted = np.empty((count, n))
+    for e in range(count):
+        for c in range(n):
+            weighted[e, c] = kept[e] * basis[e, c]
+    return _at_b(weighted, _mm(basis, proj))
 
 
 @njit(cache=True)
@@ -517,11 +526,31 @@ def _minus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weights: np.ndarray,
-          exact: bool, weighted: bool, epsilon: float, max_damping: float
-          ) -> tuple[np.ndarray, np.ndarray, int, float, float]:
-    """One level's increment and the projector passed below (``RecursiveSolver.solve``)."""
-    n = qdot.shape[0]
+def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, exact: bool,
+               epsilon: float, max_damping: float
+               ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
+    """One level's increment (``RecursiveSolver.solve``): (delta, rank, σ_min, λ, V_rᵀ,
+    the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``)."""
+    if exact:
+        ap = _mm(a, proj)
+        inv, rank, smin, damp, basis = damped_inverse(ap, epsilon, max_damping)
+        rate = _mv(a, qdot)
+        gap = np.empty(b.shape[0])
+        for i in range(b.shape[0]):
+            gap[i] = b[i] - rate[i]
+        return _mv(inv, gap), rank, smin, damp, basis, ap
+    inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
+    return _mv(proj, _mv(inv, b)), rank, smin, damp, basis, a
+
+
+@njit(cache=True)
+def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, proj: np.ndarray,
+                      weights: np.ndarray, exact: bool, weighted: bool, epsilon: float
+                      ) -> np.ndarray:
+    """The projector a level passes below (``RecursiveSolver.solve``), from its rows
+    ``a``, the rows its inverse was formed of and their V_rᵀ (:func:`_increment`), and
+    the projector it was solved in."""
+    n = proj.shape[1]
     m = weights.shape[0]
     partial = False
     share = np.ones(m)
@@ -531,28 +560,30 @@ def _step(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, weig
             if weights[i] > 0.0 and share[i] < 1.0 - 1e-3:
                 partial = True
     if exact:
-        inv, rank, smin, damp, basis = damped_inverse(_mm(a, proj), epsilon, max_damping)
-        removed = (weighted_projector(a, weights, share, proj) if partial
-                   else _at_b(basis, _mm(basis, proj)))
-        rate = _mv(a, qdot)
-        gap = np.empty(m)
-        for i in range(m):
-            gap[i] = b[i] - rate[i]
-        return _mv(inv, gap), _minus(proj, removed), rank, smin, damp
-    inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
+        if partial:  # the rows of diag(h)⁻¹ a N: a N, formed already, row by row
+            on = np.flatnonzero(weights > 0.0)
+            rows = np.empty((on.shape[0], n))
+            for j in range(on.shape[0]):
+                for c in range(n):
+                    rows[j, c] = inverted[on[j], c] / weights[on[j]]
+            removed = _shared_projector(rows, share[on], proj)
+        else:
+            removed = _at_b(basis, _mm(basis, proj))
+        return _minus(proj, removed)
     if partial:
-        new_proj = _mm(proj, _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n))))
-    else:  # N (I - V_r V_r^T)
-        new_proj = _minus(proj, _mm(_a_bt(proj, basis), basis))
-    return _mv(proj, _mv(inv, b)), new_proj, rank, smin, damp
+        return _mm(proj, _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n))))
+    return _minus(proj, _mm(_a_bt(proj, basis), basis))  # N (I - V_r V_r^T)
 
 
 @njit(cache=True)
 def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, lower: np.ndarray,
            upper: np.ndarray, weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
-           max_damping: float, max_passes: int
+           max_damping: float, max_passes: int, passes_projector: bool
            ) -> tuple[np.ndarray, np.ndarray, int, float, float, int]:
-    """One level with saturation in the null space and task scaling (``RecursiveSolver.solve``)."""
+    """One level with saturation in the null space and task scaling (``RecursiveSolver.solve``).
+    The projector it passes below is formed once, in the last saturation pass's null
+    space, and only if ``passes_projector`` (a level above others); else ``proj`` is
+    returned as it came."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -576,8 +607,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             for i in range(n):
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
-        delta, new_proj, rank, smin, damp = _step(a, b, start, p, weights, exact, weighted,
-                                                   epsilon, max_damping)
+        delta, rank, smin, damp, basis, inverted = _increment(a, b, start, p, exact, epsilon,
+                                                              max_damping)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
         for i in range(n):
             candidate[i] = start[i] + delta[i]
@@ -605,6 +636,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     out = np.empty(n)
     for i in range(n):
         out[i] = qdot[i] + scale * (candidate[i] - qdot[i])
+    new_proj = (_passed_projector(a, inverted, basis, p, weights, exact, weighted, epsilon)
+                if passes_projector else proj)
     return out, new_proj, rank, smin, damp, used
 
 
@@ -636,13 +669,17 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
     smins = np.zeros(n_levels)
     damps = np.zeros(n_levels)
     passes = 0
+    last = -1  # the last level with rows: no level below it reads its projector
+    for k in range(n_levels):
+        if offsets[k + 1] > offsets[k]:
+            last = k
     for k in range(n_levels):
         lo, hi = offsets[k], offsets[k + 1]
         if hi == lo:
             continue
         qdot, proj, rank, smin, damp, used = _level(
             np.ascontiguousarray(a[lo:hi]), b[lo:hi], qdot, proj, lower, upper, weights[lo:hi],
-            exact, weighted, epsilon, max_damping, max_passes)
+            exact, weighted, epsilon, max_damping, max_passes, k < last)
         ranks[k], smins[k], damps[k] = rank, smin, damp
         passes += used
     return qdot, ranks, smins, damps, passes
