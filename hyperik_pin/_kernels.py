@@ -38,8 +38,10 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
                        rows: np.ndarray, links: np.ndarray, normals: np.ndarray,
                        link_points: np.ndarray, sphere_points: np.ndarray, near: np.ndarray,
                        index: np.ndarray, critical: np.ndarray) -> int:
-    """:func:`sphere_pairs` into the caller's arrays (the per-pair ones at capacity S·L):
-    returns m, the pairs with points."""
+    """:func:`sphere_pairs` into the caller's arrays: returns m, the pairs with points.
+    The per-pair arrays (``rows``, ``links``, ``normals``, ``link_points``,
+    ``sphere_points``) hold the first of them up to their length; ``index`` names rows
+    past it too (m larger than that length: the caller makes room and calls again)."""
     n_s, n_l = centers.shape[0], starts.shape[0]
     a = np.empty((3, n_l))
     v = np.empty((3, n_l))
@@ -86,9 +88,12 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
                 nx, ny, nz = ox / norm, oy / norm, oz / norm
             else:
                 nx, ny, nz = 0.0, 0.0, 1.0
-            rows[m], links[m] = s, i
             near[s, i] = d < influence[s]
             index[s, i] = m
+            if m >= normals.shape[0]:  # no room: counted only
+                m += 1
+                continue
+            rows[m], links[m] = s, i
             normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
             r = link_radius[i]
             link_points[m, 0] = centers[s, 0] + ox - r * nx
@@ -165,20 +170,24 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
 
     The outputs are the caller's arrays (a compiled function's returned arrays cost about
     as much each as the whole pair scan of a small world): ``clear``, ``near``, ``index``
-    (S, L); ``normals``, ``link_points``, ``sphere_points`` (S·L, 3), of which the first m
+    (S, L); ``normals``, ``link_points``, ``sphere_points`` (C, 3), of which the first m
     rows are the pairs'; ``critical`` (S,), the critical link hint; ``near_obs``,
-    ``near_links`` (S·L,), of which the first m_near are the near pairs; per sphere,
+    ``near_links`` (C,), of which the first m_near are the near pairs; per sphere,
     ``best`` (S,) its clearance, ``link`` (S,) its critical link, ``p_link``, ``p_obs``,
     ``normal`` (S, 3) its pair. With ``now`` (S, L) and ``guard`` (S,) not empty, the
     step check's test (:func:`any_below_floor`) of the new table against ``now``.
-    Returns (m, m_near, below).
+    Returns (m, m_near, below). C, the per-pair capacity, may be below S·L: when m > C
+    only ``clear``, ``near``, ``index`` and ``critical`` are formed, and the caller calls
+    again with room for m pairs.
     """
     closed = np.ones(centers.shape[0], dtype=np.bool_)
-    rows = np.empty(clear.size, dtype=np.int64)
-    links = np.empty(clear.size, dtype=np.int64)
+    rows = np.empty(normals.shape[0], dtype=np.int64)
+    links = np.empty(normals.shape[0], dtype=np.int64)
     m = _sphere_pairs_into(centers, radii, link_radius, starts, ends, excluded, influence,
                            closed, clear, rows, links, normals, link_points, sphere_points,
                            near, index, critical)
+    if m > normals.shape[0]:
+        return m, 0, False  # the pairs do not fit: nothing else is formed
     if any_excluded:
         for k in range(clear.shape[0]):
             for i in range(clear.shape[1]):

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -427,6 +427,9 @@ class DistanceEngine:
         self._any_narrow = bool(self._narrow.any())
         self._any_excluded = bool(self.excluded.any())
         self._state_arrays: ArrayBlocks | None = None
+        #: Pairs with points the sphere kernel's arrays have room for (grown when a state
+        #: needs more): the near pairs and each sphere's nearest, a few per sphere.
+        self._pair_room = min(len(obstacles) * n_links, max(256, 4 * len(obstacles)))
         # every obstacle round (so in order): the sphere kernel's clearances are the table
         self._all_round = 0 < self._round.size == len(obstacles)
         # ... and every one a sphere without zones: the kernel's pairs, row-major, hold
@@ -644,23 +647,20 @@ class DistanceEngine:
             state = ObstacleState.from_pairs(self.compute(starts, ends))
             return state, bool(guard.shape[0]) and any_below_floor(state.pairs.clearance, now,
                                                                    guard)
-        pool = self._state_arrays
-        if pool is None:
-            # fresh arrays for each state, in the shapes of sphere_state's outputs
-            n_obs = self._round_centers.shape[0]
-            pairs_at, f, i = n_obs * n_links, np.float64, np.int64
-            pool = self._state_arrays = ArrayBlocks((
-                ((n_obs, n_links), f), ((n_obs, n_links), np.bool_), ((n_obs, n_links), i),
-                ((pairs_at, 3), f), ((pairs_at, 3), f), ((pairs_at, 3), f), ((n_obs,), i),
-                ((pairs_at,), i), ((pairs_at,), i), ((n_obs,), f), ((n_obs,), i),
-                ((n_obs, 3), f), ((n_obs, 3), f), ((n_obs, 3), f)))
-        (clear, near, index, normals, p_link, p_obs, critical, near_obs, near_links, best, link,
-         link_point, obstacle_point, normal) = pool.take()
-        m, m_near, below = sphere_state(
-            self._round_centers, self._round_radii, self.link_radius, starts, ends,
-            self._round_excluded, self._round_influence, self._any_excluded, clear, normals,
-            p_link, p_obs, near, index, critical, near_obs, near_links, best, link, link_point,
-            obstacle_point, normal, now, guard)
+        while True:
+            (clear, near, index, normals, p_link, p_obs, critical, near_obs, near_links, best,
+             link, link_point, obstacle_point, normal) = self._state_take()
+            m, m_near, below = sphere_state(
+                self._round_centers, self._round_radii, self.link_radius, starts, ends,
+                self._round_excluded, self._round_influence, self._any_excluded, clear,
+                normals, p_link, p_obs, near, index, critical, near_obs, near_links, best, link,
+                link_point, obstacle_point, normal, now, guard)
+            if m <= self._pair_room:
+                break
+            # more pairs with points than there was room for: make room, and again
+            self._pair_room = min(self._round_centers.shape[0] * n_links,
+                                  max(2 * self._pair_room, m))
+            self._state_arrays = None
         pairs = record(PairDistances, {
             "clearance": clear, "near": near, "point_index": index,
             "pair_link_points": p_link[:m], "pair_obstacle_points": p_obs[:m],
@@ -669,6 +669,22 @@ class DistanceEngine:
         return record(ObstacleState, {
             "clearance": best, "critical_link": link, "link_point": link_point,
             "obstacle_point": obstacle_point, "normal": normal, "pairs": pairs}), below
+
+    def _state_take(self) -> tuple[Any, ...]:
+        """Fresh arrays for one state of :func:`hyperik_pin._kernels.sphere_state`, with
+        room for :attr:`_pair_room` pairs with points (most pairs of a large world are
+        far and have none: room for all S·L of them would be mostly unused, and every
+        fresh array a page fault)."""
+        pool = self._state_arrays
+        if pool is None:
+            n_obs, n_links = self._round_centers.shape[0], self.link_radius.shape[0]
+            room, f, i = self._pair_room, np.float64, np.int64
+            pool = self._state_arrays = ArrayBlocks((
+                ((n_obs, n_links), f), ((n_obs, n_links), np.bool_), ((n_obs, n_links), i),
+                ((room, 3), f), ((room, 3), f), ((room, 3), f), ((n_obs,), i),
+                ((room,), i), ((room,), i), ((n_obs,), f), ((n_obs,), i),
+                ((n_obs, 3), f), ((n_obs, 3), f), ((n_obs, 3), f)))
+        return pool.take()
 
     def pair_clearance(self, obstacle: int, link: int, start: FloatArray,
                        end: FloatArray) -> float:

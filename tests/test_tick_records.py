@@ -266,3 +266,32 @@ def test_a_custom_float32_solver_and_bad_task_inputs(make_random_snake, random_q
     with pytest.raises(hk.ConfigError, match="locked_joints"):
         hk.Controller(robot, obstacles, lambda t: (tip, np.zeros(3)), "exact",
                       locked_joints=np.zeros(robot.nv + 1, dtype=bool))
+
+
+def test_sphere_state_makes_room_for_many_pairs_with_points(make_random_snake,
+                                                             random_q) -> None:
+    """A world where every pair is within d_i has more pairs with points than the sphere
+    kernel's arrays first have room for (256): the state it then gives, and every state
+    after, equals the general path's (``compute``, room for every pair), field by field."""
+    rng = np.random.default_rng(31)
+    robot = make_random_snake(rng, "xz")
+    kin = Kinematics(robot)
+    kin.update(random_q(rng, robot, margin=0.15))
+    links = robot.segments.count
+    count = 256 // links + 2  # more pairs than the first room
+    obstacles = tuple(dataclasses.replace(o, influence_distance=50.0)
+                      for o in _spheres(rng, kin, count, True, robot.segments.radius))
+    engine = DistanceEngine(obstacles, robot.segments.radius)
+    for _ in range(3):
+        kin.update(random_q(rng, robot, margin=0.15))
+        got = engine.state(kin.segment_start, kin.segment_end)
+        want = ObstacleState.from_pairs(engine.compute(kin.segment_start, kin.segment_end))
+        assert got.pairs.pair_normals.shape[0] == count * links > 256
+        for name in ("clearance", "critical_link", "link_point", "obstacle_point", "normal"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        for name in ("clearance", "near", "point_index", "pair_link_points",
+                     "pair_obstacle_points", "pair_normals"):
+            np.testing.assert_array_equal(getattr(got.pairs, name), getattr(want.pairs, name),
+                                          err_msg=name)
+        np.testing.assert_array_equal(got.pairs.near_pairs()[0], want.pairs.near_pairs()[0])
+        np.testing.assert_array_equal(got.pairs.near_pairs()[1], want.pairs.near_pairs()[1])
