@@ -82,17 +82,17 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
             d = clear[s, i]
             if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
                 continue
+            near[s, i] = d < influence[s]
+            index[s, i] = m
+            if m >= normals.shape[0]:  # no room: counted only
+                m += 1
+                continue
             ox, oy, oz = _offset(centers[s, 0], centers[s, 1], centers[s, 2], a, v, inv_vv, i)
             norm = math.sqrt(ox * ox + oy * oy + oz * oz)
             if norm > 1e-12:
                 nx, ny, nz = ox / norm, oy / norm, oz / norm
             else:
                 nx, ny, nz = 0.0, 0.0, 1.0
-            near[s, i] = d < influence[s]
-            index[s, i] = m
-            if m >= normals.shape[0]:  # no room: counted only
-                m += 1
-                continue
             rows[m], links[m] = s, i
             normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
             r = link_radius[i]
@@ -177,8 +177,9 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     ``normal`` (S, 3) its pair. With ``now`` (S, L) and ``guard`` (S,) not empty, the
     step check's test (:func:`any_below_floor`) of the new table against ``now``.
     Returns (m, m_near, below). C, the per-pair capacity, may be below S·L: when m > C
-    only ``clear``, ``near``, ``index`` and ``critical`` are formed, and the caller calls
-    again with room for m pairs.
+    the call stops after the pair scan (``clear`` without the excluded pairs at ``inf``,
+    ``index`` with rows past C, nothing else formed, m_near 0 and below False), and the
+    caller discards these arrays and calls again with room for m pairs.
     """
     closed = np.ones(centers.shape[0], dtype=np.bool_)
     rows = np.empty(normals.shape[0], dtype=np.int64)

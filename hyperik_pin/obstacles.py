@@ -655,7 +655,7 @@ class DistanceEngine:
                 self._round_excluded, self._round_influence, self._any_excluded, clear,
                 normals, p_link, p_obs, near, index, critical, near_obs, near_links, best, link,
                 link_point, obstacle_point, normal, now, guard)
-            if m <= self._pair_room:
+            if m <= normals.shape[0]:
                 break
             # more pairs with points than there was room for: make room, and again
             self._pair_room = min(self._round_centers.shape[0] * n_links,

@@ -271,27 +271,44 @@ def test_a_custom_float32_solver_and_bad_task_inputs(make_random_snake, random_q
 def test_sphere_state_makes_room_for_many_pairs_with_points(make_random_snake,
                                                              random_q) -> None:
     """A world where every pair is within d_i has more pairs with points than the sphere
-    kernel's arrays first have room for (256): the state it then gives, and every state
-    after, equals the general path's (``compute``, room for every pair), field by field."""
+    kernel's arrays first have room for: the room grows within the first call (a landing
+    with its floor test), and that state and every one after equal the general path's
+    (``compute``, room for every pair) field by field. The first state keeps its values
+    while 70 more are made (past a block of takes)."""
     rng = np.random.default_rng(31)
     robot = make_random_snake(rng, "xz")
     kin = Kinematics(robot)
     kin.update(random_q(rng, robot, margin=0.15))
     links = robot.segments.count
-    count = 256 // links + 2  # more pairs than the first room
+    count = 256 // links + 2  # more pairs than 256
     obstacles = tuple(dataclasses.replace(o, influence_distance=50.0)
                       for o in _spheres(rng, kin, count, True, robot.segments.radius))
     engine = DistanceEngine(obstacles, robot.segments.radius)
-    for _ in range(3):
+    assert engine._pair_room < count * links  # the first call must grow the room
+    now = engine.compute(kin.segment_start, kin.segment_end).clearance
+    kin.update(random_q(rng, robot, margin=0.15))
+    guard = rng.uniform(0.0, 0.3, count)
+    first, below = engine.landing(kin.segment_start, kin.segment_end, now, guard)
+    assert below == any_below_floor(first.pairs.clearance, now, guard)
+    kept = {name: getattr(first.pairs, name).copy() for name in (
+        "clearance", "near", "point_index", "pair_link_points", "pair_obstacle_points",
+        "pair_normals")}
+    states = [(first, ObstacleState.from_pairs(engine.compute(kin.segment_start,
+                                                              kin.segment_end)))]
+    for _ in range(70):
         kin.update(random_q(rng, robot, margin=0.15))
-        got = engine.state(kin.segment_start, kin.segment_end)
-        want = ObstacleState.from_pairs(engine.compute(kin.segment_start, kin.segment_end))
-        assert got.pairs.pair_normals.shape[0] == count * links > 256
+        states.append((engine.state(kin.segment_start, kin.segment_end),
+                       ObstacleState.from_pairs(engine.compute(kin.segment_start,
+                                                               kin.segment_end))))
+    for name, values in kept.items():
+        np.testing.assert_array_equal(getattr(first.pairs, name), values, err_msg=name)
+    for got, want in states[::7]:
+        assert got.pairs.pair_normals.shape[0] == count * links
         for name in ("clearance", "critical_link", "link_point", "obstacle_point", "normal"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
-        for name in ("clearance", "near", "point_index", "pair_link_points",
-                     "pair_obstacle_points", "pair_normals"):
+        for name in kept:
             np.testing.assert_array_equal(getattr(got.pairs, name), getattr(want.pairs, name),
                                           err_msg=name)
-        np.testing.assert_array_equal(got.pairs.near_pairs()[0], want.pairs.near_pairs()[0])
-        np.testing.assert_array_equal(got.pairs.near_pairs()[1], want.pairs.near_pairs()[1])
+        for got_list, want_list in zip(got.pairs.near_pairs(), want.pairs.near_pairs(),
+                                       strict=True):
+            np.testing.assert_array_equal(got_list, want_list)
