@@ -476,12 +476,20 @@ def weighted_projector(a: np.ndarray, weights: np.ndarray, share: np.ndarray,
                        proj: np.ndarray) -> np.ndarray:
     """``Σ w_i u_i u_iᵀ N`` over the rows of ``diag(h)⁻¹ a N`` made orthonormal in order of
     decreasing share (Gram-Schmidt, ties in row order); see ``RecursiveSolver.solve``."""
+    rows, on = _unweighted_rows(a, weights)
+    return _shared_projector(_mm(rows, proj), share[on], proj)
+
+
+@njit(cache=True)
+def _unweighted_rows(a: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``a`` with a positive weight, each divided by it (``diag(h)⁻¹ a``),
+    and their indices."""
     on = np.flatnonzero(weights > 0.0)
     rows = np.empty((on.shape[0], a.shape[1]))
     for j in range(on.shape[0]):
         for c in range(a.shape[1]):
             rows[j, c] = a[on[j], c] / weights[on[j]]
-    return _shared_projector(_mm(rows, proj), share[on], proj)
+    return rows, on
 
 
 @njit(cache=True)
@@ -570,18 +578,16 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
             if weights[i] > 0.0 and share[i] < 1.0 - 1e-3:
                 partial = True
     if exact:
-        if partial:  # the rows of diag(h)⁻¹ a N: a N, formed already, row by row
-            on = np.flatnonzero(weights > 0.0)
-            rows = np.empty((on.shape[0], n))
-            for j in range(on.shape[0]):
-                for c in range(n):
-                    rows[j, c] = inverted[on[j], c] / weights[on[j]]
+        if partial:  # the rows of diag(h)⁻¹ a N from a N, formed already
+            rows, on = _unweighted_rows(inverted, weights)
             removed = _shared_projector(rows, share[on], proj)
         else:
             removed = _at_b(basis, _mm(basis, proj))
         return _minus(proj, removed)
-    if partial:
-        return _mm(proj, _minus(np.eye(n), weighted_projector(a, weights, share, np.eye(n))))
+    if partial:  # N (I - W), W the weighted projector of the rows on their own
+        identity = np.eye(n)
+        rows, on = _unweighted_rows(a, weights)
+        return _mm(proj, _minus(identity, _shared_projector(rows, share[on], identity)))
     return _minus(proj, _mm(_a_bt(proj, basis), basis))  # N (I - V_r V_r^T)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -162,14 +163,9 @@ class _FixedInputs(NamedTuple):
     from: the joint bounds' after q, the obstacles' after the joint Jacobians, the tip
     task's axes and gain."""
 
-    joint_task: JointLimitTask
-    obstacle_task: ObstacleAvoidanceTask
-    guard_task: ObstacleAvoidanceTask
-    pose_task: PoseTask
-    settings: ControllerSettings
-    solver: object
-    method: str
-    use_compiled_rows: bool
+    #: What they were formed from, compared by identity: the joint, obstacle, guard and
+    #: pose tasks, the settings, the solver, the method and ``use_compiled_rows``.
+    key: tuple[object, ...]
     #: :attr:`Controller.compiled_rows` for these; the fields below are only formed if so.
     compiled: bool
     limits: tuple[Any, ...]
@@ -535,12 +531,9 @@ class Controller:
         tasks, the settings or the solver (the tasks and settings are frozen dataclasses:
         all is formed again when one of them, the solver or the method is replaced)."""
         fixed = self._fixed
-        if (fixed is not None and fixed.joint_task is self.joint_task
-                and fixed.obstacle_task is self.obstacle_task
-                and fixed.guard_task is self.obstacle_guard_task
-                and fixed.pose_task is self.pose_task and fixed.settings is self.settings
-                and fixed.solver is self.solver and fixed.method is self.method
-                and fixed.use_compiled_rows is self.use_compiled_rows):
+        key = (self.joint_task, self.obstacle_task, self.obstacle_guard_task, self.pose_task,
+               self.settings, self.solver, self.method, self.use_compiled_rows)
+        if fixed is not None and all(map(operator.is_, key, fixed.key)):
             return fixed
         joints, task, pose = self.joint_task, self.obstacle_task, self.pose_task
         compiled = self.compiled_rows
@@ -554,9 +547,8 @@ class Controller:
                          task.influence_distance, task.safety_distance, float(task.gain),
                          float(task.damper_gain))
         fixed = self._fixed = _FixedInputs(
-            joints, task, self.obstacle_guard_task, pose, self.settings, self.solver,
-            self.method, self.use_compiled_rows, compiled, limits, obstacles,
-            np.array(pose.position_axes, dtype=np.int64), float(pose.gain))
+            key, compiled, limits, obstacles, np.array(pose.position_axes, dtype=np.int64),
+            float(pose.gain))
         return fixed
 
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:

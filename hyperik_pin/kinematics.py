@@ -204,7 +204,7 @@ class Kinematics:
             self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(self.q)
             self._rotation_stale = True
             return
-        self._read_tip()
+        self.tip_position = self._read_tip()
         if self._planar is not None:
             self.segment_start, self.segment_end = self._planar(self.q)
             return
@@ -223,23 +223,22 @@ class Kinematics:
         self.segment_end = (np.einsum("lij,lj->li", self._rotations, segs.end_local)
                             + self._translations)
 
-    def _read_tip(self) -> None:
-        """The tip's position and rotation from Pinocchio's placement of its frame."""
+    def _read_tip(self) -> FloatArray:
+        """The tip's rotation from Pinocchio's placement of its frame (kept), and its
+        position (returned)."""
         pin, tip_frame = self._pin, self.robot.tip_frame_id
         pin.updateFramePlacement(self.robot.model, self.data, tip_frame)
         # oMf: placement of the tip frame in the world (copied: Pinocchio returns references).
         tip = self.data.oMf[tip_frame].homogeneous
-        self.tip_position = tip[:3, 3].copy()
         self._tip_rotation = tip[:3, :3].copy()
         self._rotation_stale = False
+        return tip[:3, 3].copy()
 
     @property
     def tip_rotation(self) -> FloatArray:
         """Rotation of the tip frame in the world, (3, 3), at :attr:`q`."""
         if self._rotation_stale:
-            position = self.tip_position
-            self._read_tip()  # the position is the kernel's; keep that object
-            self.tip_position = position
+            self._read_tip()  # the position stays the planar kernel's
         return self._tip_rotation
 
     def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
