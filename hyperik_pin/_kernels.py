@@ -914,6 +914,38 @@ def _reduced_row(out: np.ndarray, point: np.ndarray, direction: np.ndarray, link
                       + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
 
 
+@njit(cache=True, inline="always")
+def _tip_row(out: np.ndarray, axis: int, tip: np.ndarray, joint_jacobian: np.ndarray,
+             support: np.ndarray) -> None:
+    r"""Row ``axis`` (0-5) of the tip Jacobian in the world-aligned tip frame into ``out``
+    (n,), which is zero: from the world-frame joint Jacobians (Pinocchio's ``data.J``) and
+    the tip position, :math:`v_p = v_O - p \times \omega`, as Pinocchio's
+    ``getFrameJacobian(..., LOCAL_WORLD_ALIGNED)`` forms it; ``support`` (n,): the joints
+    that move the tip."""
+    px, py, pz = tip[0], tip[1], tip[2]
+    for j in range(joint_jacobian.shape[1]):
+        if support[j]:
+            wx, wy, wz = joint_jacobian[3, j], joint_jacobian[4, j], joint_jacobian[5, j]
+            if axis == 0:
+                out[j] = joint_jacobian[0, j] - (py * wz - pz * wy)
+            elif axis == 1:
+                out[j] = joint_jacobian[1, j] - (pz * wx - px * wz)
+            elif axis == 2:
+                out[j] = joint_jacobian[2, j] - (px * wy - py * wx)
+            else:
+                out[j] = joint_jacobian[axis, j]
+
+
+@njit(cache=True)
+def tip_jacobian(joint_jacobian: np.ndarray, tip: np.ndarray, support: np.ndarray,
+                 out: np.ndarray) -> None:
+    """The tip Jacobian [v; omega] in the world-aligned tip frame into ``out`` (6, n):
+    every row of :func:`_tip_row`."""
+    out[:] = 0.0
+    for axis in range(6):
+        _tip_row(out[axis], axis, tip, joint_jacobian, support)
+
+
 @njit(cache=True)
 def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
                    pair_points: np.ndarray, pair_normals: np.ndarray, pair_clearance: np.ndarray,
@@ -921,7 +953,7 @@ def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.nda
                    normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
                    critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
                    obstacle_gain: float, damper_gain: float, escape: bool, guard: bool,
-                   tip_jacobian: np.ndarray, axes: np.ndarray, tip: np.ndarray,
+                   tip_support: np.ndarray, axes: np.ndarray, tip: np.ndarray,
                    target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float
                    ):  # type: ignore[no-untyped-def]
     r"""The two levels of the default stack, stacked as :func:`solve_recursive` reads them
@@ -935,7 +967,8 @@ def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.nda
       :math:`k_{obs}(d_i - d)` and activation (3.12). Inequalities (``guard``, and
       ``hqp``'s rows): each near pair's velocity damper
       :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)`.
-    - Tip: rows ``axes`` of the tip Jacobian, target :math:`\dot x_d + K (x_d - x)`.
+    - Tip: rows ``axes`` of the tip Jacobian (:func:`_tip_row`, from ``joint_jacobian``,
+      ``tip`` and ``tip_support``), target :math:`\dot x_d + K (x_d - x)`.
 
     Returns:
         (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near clearance (m,), near
@@ -976,8 +1009,7 @@ def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.nda
             r += 1
     for i in range(k_pose):
         axis = axes[i]
-        for j in range(n):
-            eq_a[r, j] = tip_jacobian[axis, j]
+        _tip_row(eq_a[r], axis, tip, joint_jacobian, tip_support)
         eq_b[r] = target_velocity[axis] + pose_gain * (target_position[axis] - tip[axis])
         eq_w[r] = 1.0
         r += 1
@@ -1214,7 +1246,7 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
                    normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
                    critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
                    obstacle_gain: float, damper_gain: float, guard: bool,
-                   tip_jacobian: np.ndarray, axes: np.ndarray, tip: np.ndarray,
+                   tip_support: np.ndarray, axes: np.ndarray, tip: np.ndarray,
                    target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float,
                    exact: bool, weighted: bool, epsilon: float, max_damping: float,
                    max_saturation_passes: int, max_inequality_passes: int,
@@ -1244,7 +1276,7 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
      alpha) = stack_rows(near_obs, near_links, point_index, pair_points, pair_normals,
                          pair_clearance, clearance, critical_link, link_point, normal,
                          joint_jacobian, support, critical, influence, safety, obstacle_gain,
-                         damper_gain, True, guard, tip_jacobian, axes, tip, target_position,
+                         damper_gain, True, guard, tip_support, axes, tip, target_position,
                          target_velocity, pose_gain)
     (qdot, ranks, smins, damps, passes, residual, target_norm, slack, acted, saturated,
      n_sat, finite) = solve_recursive(eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off,

@@ -448,7 +448,7 @@ class Controller:
             obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
             pairs.clearance, state.clearance, state.critical_link, state.link_point,
             state.normal, kin.joint_jacobian, *fixed.obstacles)
-        tip: tuple[Any, ...] = (kin.tip_jacobian(), fixed.axes, kin.tip_position, target_pos,
+        tip: tuple[Any, ...] = (kin.tip_support, fixed.axes, kin.tip_position, target_pos,
                                 target_vel, fixed.pose_gain)
         names = ("obstacles", "pose")
         start = time.perf_counter()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import planar_kinematics, planar_segments
+from ._kernels import planar_kinematics, planar_segments, tip_jacobian
 from ._kernels import reduced_jacobians as _reduced_jacobians
 from ._records import ArrayBlocks
 from .model import RobotModel
@@ -173,7 +173,6 @@ class Kinematics:
         self._joint_jacobian_view = np.reshape(self.data.J, (6, robot.nv))
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
-        self._world_aligned = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
         self._planar = None
@@ -186,6 +185,14 @@ class Kinematics:
                                           segs.end_local, tip_joint,
                                           frame.placement.translation)
         self._rotation_stale = False
+        #: The joints that move the tip, shape (nv,) (the compiled tick forms the tip's
+        #: Jacobian rows from :attr:`joint_jacobian` with it).
+        self.tip_support = np.zeros(robot.nv, dtype=bool)
+        joint = int(robot.model.frames[robot.tip_frame_id].parentJoint)
+        while joint > 0:
+            idx = robot.model.joints[joint].idx_v
+            self.tip_support[idx: idx + robot.model.joints[joint].nv] = True
+            joint = int(robot.model.parents[joint])
 
     def update(self, q: FloatArray, *, copy: bool = True) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,).
@@ -263,13 +270,15 @@ class Kinematics:
                 np.einsum("lij,lj->li", rotations, segs.end_local) + translations)
 
     def tip_jacobian(self) -> FloatArray:
-        """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv)
-        (Pinocchio's, formed on the first call after :meth:`update`)."""
+        """Tip Jacobian in the world-aligned tip frame, [v; omega], shape (6, nv), formed
+        on the first call after :meth:`update` from :attr:`joint_jacobian` and
+        :attr:`tip_position` as Pinocchio's ``getFrameJacobian(LOCAL_WORLD_ALIGNED)`` forms
+        it (:func:`hyperik_pin._kernels.tip_jacobian`; the compiled tick forms its rows
+        the same way, so the two paths have the same rows to the last bit)."""
         if self._tip_jacobian is None:
-            jacobian = self._pin.getFrameJacobian(self.robot.model, self.data,
-                                                  self.robot.tip_frame_id, self._world_aligned)
-            # eigenpy returns (6,) for a one-joint robot
-            self._tip_jacobian = np.reshape(jacobian, (6, self.robot.nv))
+            self._tip_jacobian = np.empty((6, self.robot.nv))
+            tip_jacobian(self.joint_jacobian, self.tip_position, self.tip_support,
+                         self._tip_jacobian)
         return self._tip_jacobian
 
     def reduced_jacobians(self, points: FloatArray, links: np.ndarray,

@@ -247,3 +247,43 @@ def test_serial_chain_fk_matches_pinocchio(make_snake, plane: str, joints: int) 
             np.testing.assert_allclose(got, want, atol=1e-12)
         np.testing.assert_allclose(np.hstack(kin.segments_at(q)),
                                    np.hstack([kin.segment_start, kin.segment_end]), atol=0)
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_tip_rows_equal_pinocchios_tip_jacobian(snake_cache, random_q, plane: str,
+                                                         seed: int) -> None:
+    """The compiled tick's tip rows (``_kernels.stack_rows``, from the joint Jacobians, the
+    tip position and :attr:`Kinematics.tip_support`) against Pinocchio's
+    ``getFrameJacobian(LOCAL_WORLD_ALIGNED)``, all six rows, for the tip at the end and for
+    a tip frame partway along the chain (the joints beyond it must give zero columns); and
+    the same to the last bit as :meth:`Kinematics.tip_jacobian`, which the tasks read."""
+    from conftest import _random_spec
+
+    from hyperik_pin._kernels import stack_rows
+
+    rng = np.random.default_rng(4100 + seed + (0 if plane == "xz" else 50))
+    spec = _random_spec(rng, plane, int(rng.integers(4, 15)))
+    path = hk.snake_urdf_path(spec, cache_dir=snake_cache)
+    middle = f"link_{spec.joints // 2}"
+    for frame in ("tip", middle):
+        robot = RobotModel.from_urdf(path, tip_frame=frame)
+        kin = Kinematics(robot)
+        n, links = robot.nv, robot.segments.count
+        beyond = np.arange(n) >= spec.joints // 2
+        assert kin.tip_support.tolist() == ([True] * n if frame == "tip" else (~beyond).tolist())
+        for _ in range(3):
+            kin.update(random_q(rng, robot))
+            f, i = np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+            rows = stack_rows(i, i, np.zeros((0, links), dtype=np.int64), f, f,
+                              np.zeros((0, links)), np.zeros(0), i, f, f, kin.joint_jacobian,
+                              robot.segments.support, np.zeros(0), np.zeros(0), np.zeros(0),
+                              1.0, 1.0, True, True, kin.tip_support, np.arange(6),
+                              kin.tip_position, np.zeros(3), np.zeros(3), 1.0)[0]
+            expected = pin.getFrameJacobian(robot.model, kin.data, robot.tip_frame_id,
+                                            pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            # the same to rounding (the planar tip position is the planar kernel's)
+            np.testing.assert_allclose(rows, expected, rtol=0, atol=1e-14)
+            np.testing.assert_array_equal(rows, kin.tip_jacobian())
+            if frame != "tip":
+                assert np.all(rows[:, beyond] == 0.0) and np.any(rows[:, ~beyond] != 0.0)
