@@ -21,7 +21,8 @@ _set = object.__setattr__
 
 def record(cls: type[T], fields: dict[str, Any]) -> T:
     """An instance of the frozen dataclass ``cls`` (no ``__post_init__``, no slots) with
-    ``fields``, which must hold every field of ``cls`` and nothing else."""
+    ``fields``, which must hold every field of ``cls`` and nothing else (or, for a
+    subclass that computes a field when it is read, what it computes it from)."""
     obj = _new(cls)
     _set(obj, "__dict__", fields)
     return obj

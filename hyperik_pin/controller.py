@@ -567,7 +567,7 @@ class Controller:
             lower, upper = problem.lower, problem.upper
             alpha = self.obstacle_task.activations(state)
         qdot = solution.qdot
-        statuses: dict[str, str] = {r.name: r.status for r in solution.levels}
+        statuses: dict[str, str] = solution.level_statuses()
         if not (all_finite(qdot) if finite is None else finite):
             # Never hand a non-finite command to a robot: hold still, and say so.
             logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
@@ -588,7 +588,7 @@ class Controller:
             checked if checked is not None and scale == 1.0
             else self._clearance_infeasible(self._predicted(), qdot))
         if scale < 1.0:
-            below = [r.name for r in solution.levels]
+            below = list(statuses)
             for name in below[below.index("obstacles") + 1:] if "obstacles" in below else below:
                 if statuses.get(name) == "ok":
                     statuses[name] = "degraded"

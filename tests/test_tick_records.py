@@ -25,7 +25,7 @@ from hyperik_pin._records import ArrayBlocks
 from hyperik_pin.controller import TickReport
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, ObstacleState
-from hyperik_pin.solvers.recursive import _STATUSES, level_status
+from hyperik_pin.solvers.recursive import _STATUSES, CompiledSolution, level_status
 from hyperik_pin.tasks import PoseTask
 
 
@@ -122,8 +122,15 @@ def test_tick_records_hold_their_own_tick_s_values(make_random_snake, random_q, 
     assert controller._fixed_inputs().compiled
     axes = list(controller.pose_task.position_axes)
     for k, (report, state) in enumerate(zip(reports, states, strict=True)):
-        for obj in (report, report.solution, state, state.pairs):
+        for obj in (report, state, state.pairs):
             assert list(vars(obj)) == [f.name for f in dataclasses.fields(obj)]
+        solution = report.solution
+        if isinstance(solution, CompiledSolution):  # its levels are formed when read
+            assert list(vars(solution)) == ["qdot", "saturated", "_names", "_figures"]
+            assert solution.levels is solution.levels
+        else:
+            assert list(vars(solution)) == [f.name for f in dataclasses.fields(solution)]
+        assert solution.level_statuses() == {r.name: r.status for r in solution.levels}
         assert report.t == 0.01 * k
         assert report.clearance is state.clearance
         assert report.critical_link is state.critical_link
@@ -136,6 +143,34 @@ def test_tick_records_hold_their_own_tick_s_values(make_random_snake, random_q, 
             np.testing.assert_array_equal(got, want)
         assert state.pairs.link_points is state.pairs.link_points  # a cached property
     assert len({id(vars(r)) for r in reports}) == len(reports)
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_compiled_solutions_form_their_tick_s_levels_when_read(make_random_snake, random_q,
+                                                              method: str) -> None:
+    """A compiled solve's level reports, formed when first read long after their tick,
+    equal those read during it (the solve's workspace is written again every tick)."""
+    def run(read_now: bool) -> list[hk.TickReport]:
+        robot, q, kin, obstacles = _scene(make_random_snake, random_q, 12, "xz", 3, True)
+        controller = hk.Controller(robot, obstacles, _circle(kin.tip_position.copy()), method,
+                                   pose_task=PoseTask(position_axes=(0, 2)))
+        reports = []
+        for k in range(60):
+            qdot, report = controller.step(q, 0.01 * k)
+            assert isinstance(report.solution, CompiledSolution)
+            if read_now:
+                assert report.solution.levels
+            q = controller.integrate(q, qdot)
+            reports.append(report)
+        return reports
+
+    now, later = run(True), run(False)
+    for a, b in zip(now, later, strict=True):
+        np.testing.assert_array_equal(a.solution.qdot, b.solution.qdot)
+        levels = b.solution.levels
+        assert [r._replace(time_s=0.0) for r in a.solution.levels] == \
+            [r._replace(time_s=0.0) for r in levels]
+    assert len({r.solution.levels[2].sigma_min for r in later}) > 30  # they differ by tick
 
 
 @pytest.mark.parametrize("method", ["exact", "hqp"])

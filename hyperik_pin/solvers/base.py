@@ -59,6 +59,10 @@ class Solution:
     levels: tuple[LevelReport, ...]
     saturated: np.ndarray
 
+    def level_statuses(self) -> dict[str, LevelStatus]:
+        """Each level's status, by name, in the order of :attr:`levels` (a new dict)."""
+        return {report.name: report.status for report in self.levels}
+
     def level(self, name: str) -> LevelReport:
         for report in self.levels:
             if report.name == name:

@@ -34,6 +34,7 @@ solved again. A level whose inequalities stay violated is reported ``infeasible`
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Literal
 
@@ -150,14 +151,35 @@ class RecursiveSolver(Solver):
         (K, 4) and ``counts`` (saturation passes, joints at a bound, finite bounds, ...) as
         :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
         elapsed = time.perf_counter() - start
-        passes, n_sat, finite = counts.tolist()[:3]
-        reports = [LevelReport("joint_limits", finite, n_sat, qdot.shape[0] - n_sat, 0.0, 0.0,
-                               0.0, "ok", passes, elapsed)]
+        return record(CompiledSolution, {
+            "qdot": qdot, "saturated": saturated, "_names": names,
+            "_figures": (figures.tolist(), levels.tolist(), counts.tolist()[:3], elapsed)})
+
+
+class CompiledSolution(Solution):
+    """The :class:`Solution` of a compiled solve (:meth:`RecursiveSolver.solution`): its
+    level reports are formed from the solve's figures when :attr:`levels` is first read
+    (a control loop that reads only the statuses does not pay for them)."""
+
+    @functools.cached_property
+    def levels(self) -> tuple[LevelReport, ...]:  # type: ignore[override]
+        """One report per level, ``joint_limits`` first."""
+        figures, levels, (passes, n_sat, finite), elapsed = self.__dict__["_figures"]
+        reports = [LevelReport("joint_limits", finite, n_sat, self.qdot.shape[0] - n_sat, 0.0,
+                               0.0, 0.0, "ok", passes, elapsed)]
         for name, (smin, damp, res), (rows, acted, rank, code) in zip(
-                names, figures.tolist(), levels.tolist(), strict=True):
+                self.__dict__["_names"], figures, levels, strict=True):
             reports.append(LevelReport(name, rows, acted, rank, smin, damp, res,
                                        _STATUSES[code], passes, 0.0))
-        return record(Solution, {"qdot": qdot, "levels": tuple(reports), "saturated": saturated})
+        return tuple(reports)
+
+    def level_statuses(self) -> dict[str, LevelStatus]:
+        """Each level's status, by name (from the figures: no report is formed)."""
+        statuses: dict[str, LevelStatus] = {"joint_limits": "ok"}
+        for name, level in zip(self.__dict__["_names"], self.__dict__["_figures"][1],
+                               strict=True):
+            statuses[name] = _STATUSES[level[3]]
+        return statuses
 
 
 class ExactSolver(RecursiveSolver):
