@@ -705,9 +705,9 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
 @njit(cache=True)
 def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
                       end_maps: np.ndarray, seg_index: np.ndarray, tip_maps: np.ndarray,
-                      tip_joint: int, starts: np.ndarray, ends: np.ndarray, tip: np.ndarray
-                      ) -> None:
-    r"""Link segments and a tip point of a planar chain
+                      tip_joint: int, axis: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                      tip: np.ndarray, jacobian: np.ndarray) -> None:
+    r"""Link segments, a tip point and the joint Jacobians of a planar chain
     (:class:`hyperik_pin.kinematics.PlanarSegments`), into the caller's arrays.
 
     With :math:`\theta = \mathrm{cumsum}(q)`, a vector fixed to joint k's frame is
@@ -721,7 +721,12 @@ def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_
         seg_index: Joint index (0-based) of each segment, shape (L,).
         tip_maps, tip_joint: The three vectors (3, 3) of a point fixed to joint
             ``tip_joint`` (0-based; -1: none).
+        axis: The joints' common axis in the world (3,).
         starts, ends, tip: The outputs, shapes (L, 3), (L, 3), (3,) [m].
+        jacobian: The world-frame joint Jacobians [v at the world origin; omega] (6, n),
+            as Pinocchio's ``computeJointJacobians`` forms them: column k is
+            :math:`[p_k \times a; a]` for joint k at :math:`p_k` on axis :math:`a`.
+            Not written when it has no columns.
     """
     n = q.shape[0]
     sin = np.empty(n)
@@ -753,6 +758,14 @@ def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_
         for i in range(3):
             tip[i] = origins[tip_joint, i] + (tip_maps[0, i] + s * tip_maps[1, i]
                                               + v * tip_maps[2, i])
+    if jacobian.shape[1] == n:
+        ax, ay, az = axis[0], axis[1], axis[2]
+        for k in range(n):
+            ox, oy, oz = origins[k, 0], origins[k, 1], origins[k, 2]
+            jacobian[0, k] = oy * az - oz * ay
+            jacobian[1, k] = oz * ax - ox * az
+            jacobian[2, k] = ox * ay - oy * ax
+            jacobian[3, k], jacobian[4, k], jacobian[5, k] = ax, ay, az
 
 
 @njit(cache=True)
@@ -763,7 +776,7 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
     starts = np.empty((n_seg, 3))
     ends = np.empty((n_seg, 3))
     planar_kinematics(q, base, steps, start_maps, end_maps, seg_index, np.zeros((3, 3)), -1,
-                      starts, ends, np.zeros(3))
+                      np.zeros(3), starts, ends, np.zeros(3), np.zeros((0, 6)).T)
     return starts, ends
 
 

@@ -2,10 +2,14 @@
 
 Pinocchio's ``computeJointJacobians`` runs forward kinematics and fills the world-frame
 joint Jacobians in one call; everything else (tip Jacobian, link segments, the
-Jacobian of any point on any link) is derived from it without recomputing.
+Jacobian of any point on any link) is derived from it without recomputing. A planar
+serial chain gets its segments, tip and joint Jacobians from one compiled loop instead,
+and Pinocchio's data is formed only when read.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -129,6 +133,8 @@ class PlanarSegments:
         self.tip_joint = int(tip_joint)
         self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
                                                   else np.asarray(tip_local, dtype=float)))
+        #: The joints' common axis in the world (3,): the first joint's, R_1 a.
+        self.axis = r1 @ np.array([chain.skew[0][2, 1], chain.skew[0][0, 2], chain.skew[0][1, 0]])
         n_seg = self.seg_index.shape[0]
         self._outputs = ArrayBlocks((((n_seg, 3), np.float64), ((n_seg, 3), np.float64),
                                      ((3,), np.float64)))
@@ -137,11 +143,13 @@ class PlanarSegments:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
         return planar_segments(q, self.base, self.steps, self.starts, self.ends, self.seg_index)
 
-    def with_tip(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(starts, ends, tip position (3,)) at ``q`` [m], in one compiled call."""
+    def with_tip(self, q: FloatArray, jacobian: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                    FloatArray]:
+        """(starts, ends, tip position (3,)) at ``q`` [m], and the world-frame joint
+        Jacobians into ``jacobian`` (6, n), in one compiled call."""
         starts, ends, tip = self._outputs.take()
         planar_kinematics(q, self.base, self.steps, self.starts, self.ends, self.seg_index,
-                          self.tip, self.tip_joint, starts, ends, tip)
+                          self.tip, self.tip_joint, self.axis, starts, ends, tip, jacobian)
         return starts, ends, tip
 
 
@@ -158,7 +166,8 @@ class Kinematics:
 
         self._pin = pin
         self.robot = robot
-        self.data = robot.model.createData()
+        self._data = robot.model.createData()
+        self._data_stale = False  # a planar update leaves Pinocchio's data for when it is read
         self._probe_data = robot.model.createData()
         segs = robot.segments
         self._seg_joints = [int(j) for j in segs.joint_ids]
@@ -170,7 +179,9 @@ class Kinematics:
         self._tip_jacobian: FloatArray | None = np.zeros((6, robot.nv))
         self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
         # data.J: Pinocchio's joint Jacobians, one view of the same memory for good
-        self._joint_jacobian_view = np.reshape(self.data.J, (6, robot.nv))
+        self._joint_jacobian_view = np.reshape(self._data.J, (6, robot.nv))
+        # the planar kernel's joint Jacobians (the same layout), written by every update
+        self._planar_jacobian = np.zeros((6, robot.nv), order="F")
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
         self._chain = SerialChainFK(robot.model) if SerialChainFK.applies_to(robot.model) else None
@@ -198,19 +209,21 @@ class Kinematics:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,).
         ``copy=False`` keeps ``q`` itself as :attr:`q` (a float64 array the caller will not
         change)."""
-        pin = self._pin
-        model, data = self.robot.model, self.data
         self.q = np.array(q, dtype=float) if copy else q
-        pin.computeJointJacobians(model, data, self.q)
         self._tip_jacobian = None  # formed when read (tip_jacobian)
-        # world-frame joint Jacobians, [v at the world origin; omega], (6, nv): a view of
-        # Pinocchio's data, valid until the next update
-        self.joint_jacobian = self._joint_jacobian_view
+        # world-frame joint Jacobians, [v at the world origin; omega], (6, nv), valid until
+        # the next update: the planar kernel's, or a view of Pinocchio's data
         if self._planar is not None and self._planar.tip_joint >= 0:
-            # the tip's rotation only when it is read (:attr:`tip_rotation`)
-            self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(self.q)
-            self._rotation_stale = True
+            # Pinocchio's data and the tip's rotation only when read (data, tip_rotation)
+            self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(
+                self.q, self._planar_jacobian)
+            self.joint_jacobian = self._planar_jacobian
+            self._data_stale = self._rotation_stale = True
             return
+        data = self._data
+        self._pin.computeJointJacobians(self.robot.model, data, self.q)
+        self._data_stale = False
+        self.joint_jacobian = self._joint_jacobian_view
         self.tip_position = self._read_tip()
         if self._planar is not None:
             self.segment_start, self.segment_end = self._planar(self.q)
@@ -229,6 +242,15 @@ class Kinematics:
                               + self._translations)
         self.segment_end = (np.einsum("lij,lj->li", self._rotations, segs.end_local)
                             + self._translations)
+
+    @property
+    def data(self) -> Any:
+        """Pinocchio's ``Data`` at :attr:`q`: joint placements and Jacobians (formed when
+        read after an update that did not need them, the planar chains')."""
+        if self._data_stale:
+            self._data_stale = False
+            self._pin.computeJointJacobians(self.robot.model, self._data, self.q)
+        return self._data
 
     def _read_tip(self) -> FloatArray:
         """The tip's rotation from Pinocchio's placement of its frame (kept), and its

@@ -287,3 +287,27 @@ def test_compiled_tip_rows_equal_pinocchios_tip_jacobian(snake_cache, random_q, 
             np.testing.assert_array_equal(rows, kin.tip_jacobian())
             if frame != "tip":
                 assert np.all(rows[:, beyond] == 0.0) and np.any(rows[:, ~beyond] != 0.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_planar_joint_jacobians_equal_pinocchios(make_random_snake, random_q, seed: int) -> None:
+    """A planar chain's update forms the joint Jacobians in its compiled loop, without
+    Pinocchio: they equal ``computeJointJacobians``' on a Data of our own, update after
+    update, and ``Kinematics.data`` read afterwards is at the new q (formed when read)."""
+    rng = np.random.default_rng(4300 + seed)
+    robot = make_random_snake(rng, "xz")
+    kin = Kinematics(robot)
+    assert kin._planar is not None and kin._planar.tip_joint >= 0  # the planar path
+    data = robot.model.createData()
+    for _ in range(4):
+        q = random_q(rng, robot)
+        kin.update(q)
+        jac = kin.joint_jacobian.copy()
+        assert kin._data_stale  # Pinocchio did not run
+        pin.computeJointJacobians(robot.model, data, q)
+        np.testing.assert_allclose(jac, np.reshape(data.J, (6, robot.nv)), rtol=0, atol=1e-14)
+        last = robot.model.njoints - 1
+        np.testing.assert_allclose(kin.data.oMi[last].homogeneous, data.oMi[last].homogeneous,
+                                   rtol=0, atol=1e-14)
+        assert not kin._data_stale
+        np.testing.assert_array_equal(kin.joint_jacobian, jac)  # the kernel's, kept
