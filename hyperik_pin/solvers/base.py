@@ -59,7 +59,7 @@ class Solution:
     levels: tuple[LevelReport, ...]
     saturated: np.ndarray
 
-    def level_statuses(self) -> dict[str, LevelStatus]:
+    def level_statuses(self) -> dict[str, str]:
         """Each level's status, by name, in the order of :attr:`levels` (a new dict)."""
         return {report.name: report.status for report in self.levels}
 

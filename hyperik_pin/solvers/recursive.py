@@ -173,9 +173,9 @@ class CompiledSolution(Solution):
                                        _STATUSES[code], passes, 0.0))
         return tuple(reports)
 
-    def level_statuses(self) -> dict[str, LevelStatus]:
+    def level_statuses(self) -> dict[str, str]:
         """Each level's status, by name (from the figures: no report is formed)."""
-        statuses: dict[str, LevelStatus] = {"joint_limits": "ok"}
+        statuses: dict[str, str] = {"joint_limits": "ok"}
         for name, level in zip(self.__dict__["_names"], self.__dict__["_figures"][1],
                                strict=True):
             statuses[name] = _STATUSES[level[3]]
