@@ -934,7 +934,8 @@ def _tip_row(out: np.ndarray, axis: int, tip: np.ndarray, joint_jacobian: np.nda
     (n,), which is zero: from the world-frame joint Jacobians (Pinocchio's ``data.J``) and
     the tip position, :math:`v_p = v_O - p \times \omega`, as Pinocchio's
     ``getFrameJacobian(..., LOCAL_WORLD_ALIGNED)`` forms it; ``support`` (n,): the joints
-    that move the tip."""
+    that move the tip. (:func:`_reduced_row` with a unit direction gives the same row in
+    another order of operations, so not Pinocchio's to the last bit.)"""
     px, py, pz = tip[0], tip[1], tip[2]
     for j in range(joint_jacobian.shape[1]):
         if support[j]:

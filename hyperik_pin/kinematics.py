@@ -48,13 +48,14 @@ class SerialChainFK:
         q0 = pin.neutral(m)
         pin.computeJointJacobians(m, data, q0)
         self.placement = np.zeros((n, 4, 4))
-        self.skew = np.zeros((n, 3, 3))
+        #: Each joint's axis in its own frame, shape (n, 3).
+        self.axes = np.zeros((n, 3))
         for j in range(1, m.njoints):
             self.placement[j - 1] = m.jointPlacements[j].homogeneous
             # local axis: the world angular Jacobian column, rotated back into the joint frame
             jac = np.reshape(data.J, (6, m.nv))  # eigenpy returns (6,) when nv == 1
-            axis = data.oMi[j].rotation.T @ jac[3:, m.joints[j].idx_v]
-            self.skew[j - 1] = skew_batch(axis[None])[0]
+            self.axes[j - 1] = data.oMi[j].rotation.T @ jac[3:, m.joints[j].idx_v]
+        self.skew = skew_batch(self.axes)
         self.skew2 = self.skew @ self.skew
         self.transforms = np.zeros((n, 4, 4))
         # Planar chains (one axis for all joints, placements after the first pure
@@ -134,7 +135,7 @@ class PlanarSegments:
         self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
                                                   else np.asarray(tip_local, dtype=float)))
         #: The joints' common axis in the world (3,): the first joint's, R_1 a.
-        self.axis = r1 @ np.array([chain.skew[0][2, 1], chain.skew[0][0, 2], chain.skew[0][1, 0]])
+        self.axis = r1 @ chain.axes[0]
         n_seg = self.seg_index.shape[0]
         self._outputs = ArrayBlocks((((n_seg, 3), np.float64), ((n_seg, 3), np.float64),
                                      ((3,), np.float64)))
@@ -198,12 +199,8 @@ class Kinematics:
         self._rotation_stale = False
         #: The joints that move the tip, shape (nv,) (the compiled tick forms the tip's
         #: Jacobian rows from :attr:`joint_jacobian` with it).
-        self.tip_support = np.zeros(robot.nv, dtype=bool)
-        joint = int(robot.model.frames[robot.tip_frame_id].parentJoint)
-        while joint > 0:
-            idx = robot.model.joints[joint].idx_v
-            self.tip_support[idx: idx + robot.model.joints[joint].nv] = True
-            joint = int(robot.model.parents[joint])
+        self.tip_support = robot.joint_support(
+            int(robot.model.frames[robot.tip_frame_id].parentJoint))
 
     def update(self, q: FloatArray, *, copy: bool = True) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,).

@@ -172,17 +172,21 @@ class RobotModel:
             raise ModelError(f"{self.source}: no link geometry (cylinders or capsules) found; "
                              "check the URDF's <collision> elements (capsules are dropped by "
                              "urdfdom: write cylinders)")
-        support = np.zeros((len(names), self.model.nv), dtype=bool)
-        for row, joint in enumerate(joints):
-            j = joint
-            while j > 0:
-                idx = self.model.joints[j].idx_v
-                support[row, idx: idx + self.model.joints[j].nv] = True
-                j = self.model.parents[j]
+        support = np.array([self.joint_support(joint) for joint in joints], dtype=bool)
         return LinkSegments(tuple(names), np.array(joints), np.array(starts), np.array(ends),
                             np.array(radii), support)
 
     # ------------------------------------------------------------------- public
+    def joint_support(self, joint: int) -> np.ndarray:
+        """The velocity indices that move Pinocchio joint ``joint`` (0: the universe,
+        moved by none), shape (nv,) bool: the joint and its ancestors."""
+        support = np.zeros(self.model.nv, dtype=bool)
+        while joint > 0:
+            idx = self.model.joints[joint].idx_v
+            support[idx: idx + self.model.joints[joint].nv] = True
+            joint = int(self.model.parents[joint])
+        return support
+
     @property
     def nv(self) -> int:
         """Number of joints (velocity dimension); the model's, read once."""
