@@ -355,32 +355,60 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
     return _at_b(scaled, np.ascontiguousarray(u.T))
 
 
-#: Rows up to which the small SVDs are one-sided Jacobi rotations (a few sweeps of the
-#: rows, no LAPACK call); above it, or if the rotations do not settle, LAPACK's gesdd.
-#: Measured on these machines (random rows, some graded over 1e-4): rotations take 2.5
-#: against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50, about the same at 8 x 50, and
-#: lose from there (45-57 against 39-42 µs at 12 x 50; a QR preconditioning did not
-#: change that).
+#: Rows up to which the small SVDs are one-sided Jacobi rotations of the rows themselves
+#: (no LAPACK call). Measured on these machines (random rows, some graded over 1e-4):
+#: rotations take 2.5 against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50, about the same
+#: at 8 x 50, and lose from there unless turned first (:data:`TURNED_ROWS`).
 JACOBI_ROWS = 8
+#: Rows up to which a recursive level's larger SVDs (:func:`level_svd`) are rotations
+#: too, of the rows first turned by the
+#: eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m): the turned rows are
+#: orthogonal but for the Gram matrix's rounding, and one sweep of rotations, then one
+#: that finds nothing to do, settle them (two sweeps where the plain rows took five to
+#: eight). The rotations, not the Gram matrix, give the accuracy: the factors are those of
+#: ``a`` itself, to rounding, small singular values included. Measured on these machines
+#: against LAPACK's gesdd, in one process (graded rows): 15 against 30 µs at 9 x 50, 24
+#: against 37 at 11 x 50 (the latency benchmark's obstacle level at 50 joints and 100
+#: spheres), 64 against 104 at 20 x 50, 111 against 148 at 24 x 50, even at 28 x 50.
+TURNED_ROWS = 24
 
 
 @njit(cache=True, error_model="numpy")
-def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Thin SVD of ``a`` (m, n), m <= n, by one-sided Jacobi rotations of its rows
-    (Hestenes): ``U^T a`` with orthogonal rows, their norms the singular values. Returns
+    (Hestenes): ``U^T a`` with orthogonal rows, their norms the singular values; if
+    ``turned``, U starts from the eigenvectors of ``a aᵀ`` (:data:`TURNED_ROWS`). Returns
     (u (m, m), s (m,) descending, vt (m, n), settled)."""
     m, n = a.shape
-    b = a.copy()
-    u = np.eye(m)
+    ut = np.eye(m)  # Uᵀ, one row per rotated row: its rotations are contiguous
+    if turned:
+        gram = np.empty((m, m))
+        for i in range(m):
+            for j in range(i, m):
+                gram[i, j] = gram[j, i] = _dot(a[i], a[j])
+        _, vectors = np.linalg.eigh(gram)
+        for i in range(m):
+            for j in range(m):
+                ut[i, j] = vectors[j, i]
+        b = np.zeros((m, n))
+        for i in range(m):
+            bi = b[i]
+            for j in range(m):
+                c = ut[i, j]
+                aj = a[j]
+                for k in range(n):
+                    bi[k] += c * aj[k]
+    else:
+        b = a.copy()
     norms = np.empty(m)
-    for i in range(m):
-        norms[i] = _dot(b[i], b[i])
     tol = 2.220446049250313e-16 * m
     settled = False
+    for i in range(m):
+        norms[i] = _dot(b[i], b[i])
     for _ in range(40):
         rotated = False
         for i in range(m - 1):
-            bi = b[i]
+            bi, ui = b[i], ut[i]
             for j in range(i + 1, m):
                 bj = b[j]
                 gamma = _dot(bi, bj)
@@ -396,10 +424,11 @@ def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool
                     x, y = bi[c], bj[c]
                     bi[c] = cs * x - sn * y
                     bj[c] = sn * x + cs * y
+                uj = ut[j]
                 for r in range(m):
-                    x, y = u[r, i], u[r, j]
-                    u[r, i] = cs * x - sn * y
-                    u[r, j] = sn * x + cs * y
+                    x, y = ui[r], uj[r]
+                    ui[r] = cs * x - sn * y
+                    uj[r] = sn * x + cs * y
                 norms[i] = _dot(bi, bi)
                 norms[j] = _dot(bj, bj)
         if not rotated:
@@ -416,7 +445,7 @@ def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool
         i = order[k]
         s_out[k] = s[i]
         for r in range(m):
-            u_out[r, k] = u[r, i]
+            u_out[r, k] = ut[i, r]
         if s[i] > 0.0:
             for c in range(n):
                 vt[k, c] = b[i, c] / s[i]
@@ -426,13 +455,29 @@ def _jacobi_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool
 @njit(cache=True)
 def thin_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thin SVD (u, s descending, vt) of a finite ``a`` (m, n): Jacobi rotations for up
-    to :data:`JACOBI_ROWS` rows (m <= n), else LAPACK."""
+    to :data:`JACOBI_ROWS` rows (m <= n), else LAPACK. ``hqp`` keeps the null-space bases
+    of these factors from tick to tick, where :func:`level_svd` would turn a degenerate
+    level's basis with the rounding."""
     m, n = a.shape
     if m <= JACOBI_ROWS and m <= n:
-        u, s, vt, settled = _jacobi_svd(a)
+        u, s, vt, settled = _jacobi_svd(a, False)
         if settled:
             return u, s, vt
     return np.linalg.svd(a, full_matrices=False)
+
+
+@njit(cache=True)
+def level_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`thin_svd` of a recursive level, with rotations up to :data:`TURNED_ROWS`
+    rows (turned first above :data:`JACOBI_ROWS`): the damped and truncated inverses and
+    the projectors formed from it do not depend on which basis of a repeated singular
+    value it returns."""
+    m, n = a.shape
+    if JACOBI_ROWS < m <= TURNED_ROWS and m <= n:
+        u, s, vt, settled = _jacobi_svd(a, True)
+        if settled:
+            return u, s, vt
+    return thin_svd(a)
 
 
 @njit(cache=True)
@@ -442,7 +487,7 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
-    u, s, vt = thin_svd(a)
+    u, s, vt = level_svd(a)
     sigma_min = s[s.shape[0] - 1]
     lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
@@ -462,7 +507,7 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m))
-    u, s, vt = thin_svd(a)
+    u, s, vt = level_svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     inv_s = np.zeros(s.shape[0])
     for i in range(s.shape[0]):

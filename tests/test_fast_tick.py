@@ -394,7 +394,9 @@ def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, see
         # (the SVDs differ in the last bits: Jacobi rotations or another LAPACK build)
         assert abs(a.iterations - b.iterations) <= 1
         assert a.residual == pytest.approx(b.residual, abs=1e-9)
-        assert a.sigma_min == pytest.approx(b.sigma_min, abs=1e-12)
+        # σ_min to 1e-12 of its size: after some 50 saturation passes, the rotations' and
+        # LAPACK's rounding part by 1e-12 on a σ_min of 2.6 (seed 1, weighted exact)
+        assert a.sigma_min == pytest.approx(b.sigma_min, rel=1e-12, abs=1e-12)
         assert a.damping == pytest.approx(b.damping, abs=1e-12)
 
 
@@ -822,16 +824,21 @@ def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -
         assert not controller.compiled_rows, (method, options, pose)
 
 
+@pytest.mark.parametrize("which", ["thin_svd", "level_svd"])
 @pytest.mark.parametrize("seed", range(4))
-def test_small_svd_equals_lapack(seed: int) -> None:
-    """The Jacobi SVD of the small levels against LAPACK's: singular values, and the
-    factors as a reconstruction with orthonormal U and V rows, on full-rank,
-    rank-deficient (dependent and zero rows) and badly scaled matrices."""
-    from hyperik_pin._kernels import JACOBI_ROWS, thin_svd
+def test_small_svd_equals_lapack(seed: int, which: str) -> None:
+    """The Jacobi SVDs of the small levels (plain rows, and rows turned by their Gram
+    matrix's eigenvectors first) against LAPACK's: singular values, and the factors as a
+    reconstruction with orthonormal U and V rows, on full-rank, rank-deficient (dependent
+    and zero rows) and badly scaled matrices."""
+    from hyperik_pin import _kernels
+    from hyperik_pin._kernels import TURNED_ROWS
+
+    thin_svd = getattr(_kernels, which)
 
     rng = np.random.default_rng(97_000 + seed)
     for _ in range(100):
-        m = int(rng.integers(1, 2 * JACOBI_ROWS + 1))  # the rotations, then LAPACK
+        m = int(rng.integers(1, TURNED_ROWS + 9))  # rotations, turned rotations, LAPACK
         n = int(rng.integers(m, 60))
         a = rng.normal(size=(m, n)) * np.logspace(0, -rng.uniform(0, 8), m)[:, None]
         kind = rng.integers(3)
