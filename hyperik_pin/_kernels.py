@@ -360,17 +360,16 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
 #: rotations take 2.5 against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50, about the same
 #: at 8 x 50, and lose from there unless turned first (:data:`TURNED_ROWS`).
 JACOBI_ROWS = 8
-#: Rows up to which a recursive level's larger SVDs (:func:`level_svd`) are rotations
-#: too, of the rows first turned by the
-#: eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m): the turned rows are
-#: orthogonal but for the Gram matrix's rounding, and one sweep of rotations, then one
-#: that finds nothing to do, settle them (two sweeps where the plain rows took five to
-#: eight). The rotations, not the Gram matrix, give the accuracy: the factors are those of
-#: ``a`` itself, to rounding, small singular values included. Measured on these machines
-#: against LAPACK's gesdd, in one process (graded rows): 15 against 30 µs at 9 x 50, 24
-#: against 37 at 11 x 50 (the latency benchmark's obstacle level at 50 joints and 100
-#: spheres), 64 against 104 at 20 x 50, 111 against 148 at 24 x 50, even at 28 x 50.
-TURNED_ROWS = 24
+#: Rows up to which larger SVDs (:func:`thin_svd`) are rotations too, of the rows first
+#: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m). The turned rows are orthogonal but for the Gram matrix's
+#: rounding: one sweep of rotations, then one that finds nothing to do, settle them (the
+#: plain rows took five to eight). The rotations, not the Gram matrix, give the accuracy:
+#: the factors are those of ``a`` itself, to rounding, small singular values included.
+#: Measured on these machines against LAPACK's gesdd, in one process (graded rows), new
+#: / LAPACK: 0.51-0.53 at 9 x 50, 0.69-0.78 at 11 x 50 (the latency benchmark's obstacle
+#: level at 50 joints and 100 spheres), 0.67 at 20 x 50, 0.78-0.82 at 24 x 50, 0.89-0.90
+#: at 28 x 50, 0.98 at 32 x 50.
+TURNED_ROWS = 28
 
 
 @njit(cache=True, error_model="numpy")
@@ -380,25 +379,13 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     ``turned``, U starts from the eigenvectors of ``a aᵀ`` (:data:`TURNED_ROWS`). Returns
     (u (m, m), s (m,) descending, vt (m, n), settled)."""
     m, n = a.shape
-    ut = np.eye(m)  # Uᵀ, one row per rotated row: its rotations are contiguous
+    # Uᵀ, one row per rotated row (its rotations are contiguous), and Uᵀ a
     if turned:
-        gram = np.empty((m, m))
-        for i in range(m):
-            for j in range(i, m):
-                gram[i, j] = gram[j, i] = _dot(a[i], a[j])
-        _, vectors = np.linalg.eigh(gram)
-        for i in range(m):
-            for j in range(m):
-                ut[i, j] = vectors[j, i]
-        b = np.zeros((m, n))
-        for i in range(m):
-            bi = b[i]
-            for j in range(m):
-                c = ut[i, j]
-                aj = a[j]
-                for k in range(n):
-                    bi[k] += c * aj[k]
+        _, vectors = np.linalg.eigh(_a_bt(a, a))
+        ut = np.ascontiguousarray(vectors.T)
+        b = _at_b(vectors, a)
     else:
+        ut = np.eye(m)
         b = a.copy()
     norms = np.empty(m)
     tol = 2.220446049250313e-16 * m
@@ -455,29 +442,14 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
 @njit(cache=True)
 def thin_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thin SVD (u, s descending, vt) of a finite ``a`` (m, n): Jacobi rotations for up
-    to :data:`JACOBI_ROWS` rows (m <= n), else LAPACK. ``hqp`` keeps the null-space bases
-    of these factors from tick to tick, where :func:`level_svd` would turn a degenerate
-    level's basis with the rounding."""
+    to :data:`TURNED_ROWS` rows (m <= n; the rows turned first above
+    :data:`JACOBI_ROWS`), else LAPACK."""
     m, n = a.shape
-    if m <= JACOBI_ROWS and m <= n:
-        u, s, vt, settled = _jacobi_svd(a, False)
+    if m <= TURNED_ROWS and m <= n:
+        u, s, vt, settled = _jacobi_svd(a, m > JACOBI_ROWS)
         if settled:
             return u, s, vt
     return np.linalg.svd(a, full_matrices=False)
-
-
-@njit(cache=True)
-def level_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`thin_svd` of a recursive level, with rotations up to :data:`TURNED_ROWS`
-    rows (turned first above :data:`JACOBI_ROWS`): the damped and truncated inverses and
-    the projectors formed from it do not depend on which basis of a repeated singular
-    value it returns."""
-    m, n = a.shape
-    if JACOBI_ROWS < m <= TURNED_ROWS and m <= n:
-        u, s, vt, settled = _jacobi_svd(a, True)
-        if settled:
-            return u, s, vt
-    return thin_svd(a)
 
 
 @njit(cache=True)
@@ -487,7 +459,7 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
-    u, s, vt = level_svd(a)
+    u, s, vt = thin_svd(a)
     sigma_min = s[s.shape[0] - 1]
     lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
@@ -507,7 +479,7 @@ def truncated_inverse(a: np.ndarray) -> np.ndarray:
     m, n = a.shape
     if m == 0 or n == 0:
         return np.zeros((n, m))
-    u, s, vt = level_svd(a)
+    u, s, vt = thin_svd(a)
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
     inv_s = np.zeros(s.shape[0])
     for i in range(s.shape[0]):

@@ -824,21 +824,21 @@ def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -
         assert not controller.compiled_rows, (method, options, pose)
 
 
-@pytest.mark.parametrize("which", ["thin_svd", "level_svd"])
+@pytest.mark.parametrize("which", ["thin_svd", "turned"])
 @pytest.mark.parametrize("seed", range(4))
 def test_small_svd_equals_lapack(seed: int, which: str) -> None:
-    """The Jacobi SVDs of the small levels (plain rows, and rows turned by their Gram
-    matrix's eigenvectors first) against LAPACK's: singular values, and the factors as a
-    reconstruction with orthonormal U and V rows, on full-rank, rank-deficient (dependent
-    and zero rows) and badly scaled matrices."""
-    from hyperik_pin import _kernels
-    from hyperik_pin._kernels import TURNED_ROWS
-
-    thin_svd = getattr(_kernels, which)
+    """The Jacobi SVDs of the small levels against LAPACK's: ``thin_svd`` (plain rows up
+    to JACOBI_ROWS, turned rows up to TURNED_ROWS, then LAPACK), and the rotations of
+    rows turned by their Gram matrix's eigenvectors first at every size (never handed to
+    LAPACK: they must settle), which ``thin_svd`` returns from JACOBI_ROWS to TURNED_ROWS
+    rows. Singular values, and the factors as a reconstruction with orthonormal U and V
+    rows, on full-rank, rank-deficient (dependent and zero rows) and badly scaled
+    matrices."""
+    from hyperik_pin._kernels import JACOBI_ROWS, TURNED_ROWS, _jacobi_svd, thin_svd
 
     rng = np.random.default_rng(97_000 + seed)
     for _ in range(100):
-        m = int(rng.integers(1, TURNED_ROWS + 9))  # rotations, turned rotations, LAPACK
+        m = int(rng.integers(1, TURNED_ROWS + 9))
         n = int(rng.integers(m, 60))
         a = rng.normal(size=(m, n)) * np.logspace(0, -rng.uniform(0, 8), m)[:, None]
         kind = rng.integers(3)
@@ -846,7 +846,14 @@ def test_small_svd_equals_lapack(seed: int, which: str) -> None:
             a[1] = 0.5 * a[0] - 2.0 * a[2]  # dependent
         elif kind == 2:
             a[-1] = 0.0  # a zero row
-        u, s, vt = thin_svd(a)
+        if which == "turned":
+            u, s, vt, settled = _jacobi_svd(a, True)
+            assert settled, (m, n)
+            if JACOBI_ROWS < m <= TURNED_ROWS:  # what thin_svd returns
+                for mine, theirs in zip(thin_svd(a), (u, s, vt), strict=True):
+                    np.testing.assert_array_equal(mine, theirs)
+        else:
+            u, s, vt = thin_svd(a)
         s_ref = np.linalg.svd(a, compute_uv=False)
         np.testing.assert_allclose(s, s_ref, rtol=0, atol=1e-13 * s_ref[0])
         assert np.all(np.diff(s) <= 0.0)
