@@ -361,14 +361,15 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
 #: at 8 x 50, and lose from there unless turned first (:data:`TURNED_ROWS`).
 JACOBI_ROWS = 8
 #: Rows up to which larger SVDs (:func:`thin_svd`) are rotations too, of the rows first
-#: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m). The turned rows are orthogonal but for the Gram matrix's
-#: rounding: one sweep of rotations, then one that finds nothing to do, settle them (the
-#: plain rows took five to eight). The rotations, not the Gram matrix, give the accuracy:
-#: the factors are those of ``a`` itself, to rounding, small singular values included.
-#: Measured on these machines against LAPACK's gesdd, in one process (graded rows), new
-#: / LAPACK: 0.51-0.53 at 9 x 50, 0.69-0.78 at 11 x 50 (the latency benchmark's obstacle
-#: level at 50 joints and 100 spheres), 0.67 at 20 x 50, 0.78-0.82 at 24 x 50, 0.89-0.90
-#: at 28 x 50, 0.98 at 32 x 50.
+#: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m). The
+#: turned rows are orthogonal but for the Gram matrix's rounding: one sweep of rotations,
+#: then one that finds nothing to do, settle them (the plain rows took five to eight).
+#: The rotations, not the Gram matrix, give the accuracy: the factors are those of ``a``
+#: itself, to rounding, small singular values included. Measured on these machines
+#: against LAPACK's gesdd, in one process (graded rows), new / LAPACK: 0.51-0.53 at
+#: 9 x 50, 0.69-0.78 at 11 x 50 (the latency benchmark's obstacle level at 50 joints and
+#: 100 spheres), 0.67 at 20 x 50, 0.78-0.82 at 24 x 50, 0.89-0.90 at 28 x 50, 0.98 at
+#: 32 x 50.
 TURNED_ROWS = 28
 
 
