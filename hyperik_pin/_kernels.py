@@ -31,18 +31,44 @@ def _offset(cx: float, cy: float, cz: float, a: np.ndarray, v: np.ndarray, inv_v
     return t * v[0, i] - wx, t * v[1, i] - wy, t * v[2, i] - wz
 
 
+@njit(cache=True, inline="always")
+def _pair_points(s: int, i: int, m: int, centers: np.ndarray, radii: np.ndarray,
+                 link_radius: np.ndarray, a: np.ndarray, v: np.ndarray, inv_vv: np.ndarray,
+                 rows: np.ndarray, links: np.ndarray, normals: np.ndarray,
+                 link_points: np.ndarray, sphere_points: np.ndarray) -> None:
+    """Pair (s, i)'s row m of the per-pair arrays: its normal and critical points."""
+    ox, oy, oz = _offset(centers[s, 0], centers[s, 1], centers[s, 2], a, v, inv_vv, i)
+    norm = math.sqrt(ox * ox + oy * oy + oz * oz)
+    if norm > 1e-12:
+        nx, ny, nz = ox / norm, oy / norm, oz / norm
+    else:
+        nx, ny, nz = 0.0, 0.0, 1.0
+    rows[m], links[m] = s, i
+    normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
+    r = link_radius[i]
+    link_points[m, 0] = centers[s, 0] + ox - r * nx
+    link_points[m, 1] = centers[s, 1] + oy - r * ny
+    link_points[m, 2] = centers[s, 2] + oz - r * nz
+    big_r = radii[s]
+    sphere_points[m, 0] = centers[s, 0] + big_r * nx
+    sphere_points[m, 1] = centers[s, 1] + big_r * ny
+    sphere_points[m, 2] = centers[s, 2] + big_r * nz
+
+
 @njit(cache=True)
 def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray,
                        starts: np.ndarray, ends: np.ndarray, excluded: np.ndarray,
                        influence: np.ndarray, closed: np.ndarray, clear: np.ndarray,
                        rows: np.ndarray, links: np.ndarray, normals: np.ndarray,
                        link_points: np.ndarray, sphere_points: np.ndarray, near: np.ndarray,
-                       index: np.ndarray, critical: np.ndarray) -> int:
+                       index: np.ndarray, critical: np.ndarray, any_excluded: bool) -> int:
     """:func:`sphere_pairs` into the caller's arrays: returns m, the pairs with points.
     The per-pair arrays (``rows``, ``links``, ``normals``, ``link_points``,
     ``sphere_points``) hold the first of them up to their length; ``index`` names rows
-    past it too (m larger than that length: the caller makes room and calls again)."""
+    past it too (m larger than that length: the caller makes room and calls again).
+    ``any_excluded`` False: no pair of ``excluded`` is set (the scans then skip it)."""
     n_s, n_l = centers.shape[0], starts.shape[0]
+    room = normals.shape[0]
     a = np.empty((3, n_l))
     v = np.empty((3, n_l))
     inv_vv = np.empty(n_l)
@@ -64,45 +90,69 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
     for s in range(n_s):
         if not closed[s] or n_l == 0:
             continue
-        lowest = math.inf
-        j = 0  # the critical link as critical_pairs picks it (excluded pairs count as inf)
-        first = math.inf if excluded[s, 0] else clear[s, 0]
-        nan_seen = False
-        for i in range(n_l):
-            d = math.inf if excluded[s, i] else clear[s, i]
-            if d < lowest:
-                lowest = d
-            if not nan_seen:
-                if math.isnan(d):
-                    j, nan_seen = i, True
-                elif d < first:
-                    j, first = i, d
+        if any_excluded:
+            lowest = math.inf
+            j = 0  # the critical link as critical_pairs picks it (excluded pairs count as inf)
+            first = math.inf if excluded[s, 0] else clear[s, 0]
+            nan_seen = False
+            for i in range(n_l):
+                d = math.inf if excluded[s, i] else clear[s, i]
+                if d < lowest:
+                    lowest = d
+                if not nan_seen:
+                    if math.isnan(d):
+                        j, nan_seen = i, True
+                    elif d < first:
+                        j, first = i, d
+        else:
+            # the row's minimum without NaN, in four independent chains (a float minimum
+            # does not vectorise without fast-math), and whether a NaN is in it
+            l0 = l1 = l2 = l3 = math.inf
+            nan_seen = False
+            i = 0
+            while i + 4 <= n_l:
+                d0, d1, d2, d3 = clear[s, i], clear[s, i + 1], clear[s, i + 2], clear[s, i + 3]
+                l0 = d0 if d0 < l0 else l0
+                l1 = d1 if d1 < l1 else l1
+                l2 = d2 if d2 < l2 else l2
+                l3 = d3 if d3 < l3 else l3
+                nan_seen |= (d0 != d0) | (d1 != d1) | (d2 != d2) | (d3 != d3)
+                i += 4
+            while i < n_l:
+                d0 = clear[s, i]
+                l0 = d0 if d0 < l0 else l0
+                nan_seen |= d0 != d0
+                i += 1
+            lowest = min(min(l0, l1), min(l2, l3))
+            j = 0  # the first NaN, else the first minimum
+            if nan_seen:
+                while not math.isnan(clear[s, j]):
+                    j += 1
+            else:
+                while j < n_l - 1 and clear[s, j] != lowest:
+                    j += 1
         critical[s] = j
+        infl = influence[s]
+        if not any_excluded and not nan_seen and not lowest < infl:
+            # a far sphere: only its minimum has points, j and any tie after it
+            if lowest < math.inf:
+                for i in range(j, n_l):
+                    if clear[s, i] == lowest:
+                        index[s, i] = m
+                        if m < room:
+                            _pair_points(s, i, m, centers, radii, link_radius, a, v, inv_vv,
+                                         rows, links, normals, link_points, sphere_points)
+                        m += 1
+            continue
         for i in range(n_l):
             d = clear[s, i]
-            if excluded[s, i] or not (d < influence[s] or (d <= lowest and d < math.inf)):
+            if excluded[s, i] or not (d < infl or (d <= lowest and d < math.inf)):
                 continue
-            near[s, i] = d < influence[s]
+            near[s, i] = d < infl
             index[s, i] = m
-            if m >= normals.shape[0]:  # no room: counted only
-                m += 1
-                continue
-            ox, oy, oz = _offset(centers[s, 0], centers[s, 1], centers[s, 2], a, v, inv_vv, i)
-            norm = math.sqrt(ox * ox + oy * oy + oz * oz)
-            if norm > 1e-12:
-                nx, ny, nz = ox / norm, oy / norm, oz / norm
-            else:
-                nx, ny, nz = 0.0, 0.0, 1.0
-            rows[m], links[m] = s, i
-            normals[m, 0], normals[m, 1], normals[m, 2] = nx, ny, nz
-            r = link_radius[i]
-            link_points[m, 0] = centers[s, 0] + ox - r * nx
-            link_points[m, 1] = centers[s, 1] + oy - r * ny
-            link_points[m, 2] = centers[s, 2] + oz - r * nz
-            big_r = radii[s]
-            sphere_points[m, 0] = centers[s, 0] + big_r * nx
-            sphere_points[m, 1] = centers[s, 1] + big_r * ny
-            sphere_points[m, 2] = centers[s, 2] + big_r * nz
+            if m < room:  # else no room: counted only
+                _pair_points(s, i, m, centers, radii, link_radius, a, v, inv_vv, rows, links,
+                             normals, link_points, sphere_points)
             m += 1
     return m
 
@@ -149,7 +199,7 @@ def sphere_pairs(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     critical = np.empty(n_s, dtype=np.int64)
     m = _sphere_pairs_into(centers, radii, link_radius, starts, ends, excluded, influence,
                            closed, clear, rows, links, normals, link_points, sphere_points,
-                           near, index, critical)
+                           near, index, critical, bool(excluded.any()))
     return (clear, rows[:m], links[:m], normals[:m], link_points[:m], sphere_points[:m], near,
             index, critical)
 
@@ -186,7 +236,7 @@ def sphere_state(centers: np.ndarray, radii: np.ndarray, link_radius: np.ndarray
     links = np.empty(normals.shape[0], dtype=np.int64)
     m = _sphere_pairs_into(centers, radii, link_radius, starts, ends, excluded, influence,
                            closed, clear, rows, links, normals, link_points, sphere_points,
-                           near, index, critical)
+                           near, index, critical, any_excluded)
     if m > normals.shape[0]:
         return m, 0, False  # the pairs do not fit: nothing else is formed
     if any_excluded:
@@ -212,12 +262,13 @@ def any_below_floor(landed: np.ndarray, now: np.ndarray, guard: np.ndarray) -> b
     forming the floor table."""
     for k in range(landed.shape[0]):
         g = guard[k]
+        hit = False  # the row without an early exit: it vectorises
         for i in range(landed.shape[1]):
             floor = now[k, i]
-            if g < floor:  # np.minimum: a NaN clearance makes a NaN floor, never failed
-                floor = g
-            if landed[k, i] < floor - 1e-12:
-                return True
+            floor = g if g < floor else floor  # np.minimum: a NaN clearance, never failed
+            hit |= landed[k, i] < floor - 1e-12
+        if hit:
+            return True
     return False
 
 

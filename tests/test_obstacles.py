@@ -574,11 +574,13 @@ def test_every_obstacle_has_its_critical_pair_and_near_pairs_their_points(seed: 
         assert np.linalg.norm(pairs.normals[k, link]) == pytest.approx(1.0, abs=1e-12)
 
 
+@pytest.mark.parametrize("exclusions", [True, False])
 @pytest.mark.parametrize("seed", range(8))
-def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
+def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int, exclusions: bool) -> None:
     """The compiled sphere kernel against a plain per-pair loop (eqs. 3.5-3.6): every
     clearance, the near set, the critical pairs, and the points and normals of every
-    pair that has them; centres beside, touching, inside and on the axis of links."""
+    pair that has them; centres beside, touching, inside and on the axis of links. With
+    and without excluded pairs (without, the kernel scans the far spheres' rows short)."""
     rng = np.random.default_rng(500 + seed)
     n_links = 30
     starts = np.cumsum(rng.normal(scale=0.2, size=(n_links, 3)), axis=0) + 3.0  # off the origin
@@ -594,7 +596,8 @@ def test_compiled_sphere_pairs_agree_with_the_plain_formula(seed: int) -> None:
         if k == 1:  # a centre on the link's axis: no direction, the +z fallback
             offset[:] = 0.0
         obstacles.append(Obstacle(f"s{k}", "repulsive_sphere", point + offset, 0.02, 0.1,
-                                  radius=r_s, excluded_links=(link,) if k % 7 == 0 else ()))
+                                  radius=r_s,
+                                  excluded_links=(link,) if exclusions and k % 7 == 0 else ()))
     engine = DistanceEngine(tuple(obstacles), radius)
     pairs = engine.compute(starts, ends)
     expected = np.full((20, n_links), np.inf)
@@ -734,6 +737,9 @@ def test_sphere_kernel_critical_link_ties_go_to_the_first_and_skip_excluded() ->
         pairs = DistanceEngine((ball,), np.full(3, 0.01)).compute(starts, ends)
         if not excluded:
             assert pairs.clearance[0, 0] == pairs.clearance[0, 1]  # an exact tie
+            assert pairs.clearance[0, 0] > ball.influence_distance  # a far sphere's minimum
+            # both tied pairs are the sphere's nearest, so both have points
+            np.testing.assert_array_equal(pairs.point_index[0] >= 0, [True, True, False])
         state = ObstacleState.from_pairs(pairs)
         assert state.critical_link[0] == want
         assert state.clearance[0] == pytest.approx(0.5 - 0.1 - 0.01)
