@@ -335,6 +335,18 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
     return total
 
 
+@njit(cache=True, fastmath={"reassoc"})
+def _free_dot(x: np.ndarray, y: np.ndarray) -> float:
+    """:func:`_dot` summed in whatever order the compiler likes (reassociation only: NaN and
+    inf propagate as in ``_dot``). A sum in order is a chain of dependent additions that
+    does not vectorise; this one does, 2.5x faster at 50 entries (the Gram matrix of
+    12 x 50 rows: 1.4 against 3.6 µs). Its last bits differ from ``_dot``'s."""
+    total = 0.0
+    for i in range(x.shape[0]):
+        total += x[i] * y[i]
+    return total
+
+
 #: Products of at most this many multiply-adds are plain loops (:func:`_mm`); larger ones
 #: go to BLAS. Measured on these machines: (3 x 13)(13 x 13) 0.28 against 0.48 µs,
 #: (1 x 13)(13 x 13) 0.12 against 0.31 µs; (12 x 50)(50 x 50) 8.7 against 5.0 µs.
@@ -412,16 +424,184 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
 #: at 8 x 50, and lose from there unless turned first (:data:`TURNED_ROWS`).
 JACOBI_ROWS = 8
 #: Rows up to which larger SVDs (:func:`thin_svd`) are rotations too, of the rows first
-#: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (LAPACK's syevd, m x m). The
-#: turned rows are orthogonal but for the Gram matrix's rounding: one sweep of rotations,
-#: then one that finds nothing to do, settle them (the plain rows took five to eight).
-#: The rotations, not the Gram matrix, give the accuracy: the factors are those of ``a``
-#: itself, to rounding, small singular values included. Measured on these machines
-#: against LAPACK's gesdd, in one process (graded rows), new / LAPACK: 0.51-0.53 at
-#: 9 x 50, 0.69-0.78 at 11 x 50 (the latency benchmark's obstacle level at 50 joints and
-#: 100 spheres), 0.67 at 20 x 50, 0.78-0.82 at 24 x 50, 0.89-0.90 at 28 x 50, 0.98 at
-#: 32 x 50.
-TURNED_ROWS = 28
+#: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (:func:`symmetric_eigen`,
+#: m x m). The turned rows are orthogonal but for the Gram matrix's rounding: one sweep
+#: of rotations, then one that finds nothing to do, settle them (the plain rows took five
+#: to eight). The rotations, not the Gram matrix, give the accuracy: the factors are those
+#: of ``a`` itself, to rounding, small singular values included. Measured on these
+#: machines against LAPACK's gesdd, in one process (graded rows), new / LAPACK: 0.32 at
+#: 9 x 50, 0.34 at 12 x 50 (the latency benchmark's obstacle level at 50 joints and 100
+#: spheres), 0.39 at 24 x 50, 0.62 at 28 x 50, 0.70-0.75 at 40 x 50, 0.69-0.81 at
+#: 48 x 50; 0.46-0.49 at 28 x 100, 0.49-0.59 at 40 x 100, 0.71-0.96 at 64 x 100 and
+#: 1.02-1.22 at 80 x 100.
+TURNED_ROWS = 48
+
+
+@njit(cache=True)
+def _gram(a: np.ndarray) -> np.ndarray:
+    """``a @ a.T`` (m, m) for a (m, n), each entry formed once (:func:`_free_dot`)."""
+    m = a.shape[0]
+    g = np.empty((m, m))
+    for i in range(m):
+        for k in range(i + 1):
+            g[i, k] = g[k, i] = _free_dot(a[i], a[k])
+    return g
+
+
+#: Iterations of the implicit QL per eigenvalue before :func:`symmetric_eigen` gives up.
+QL_ITERATIONS = 60
+
+
+@njit(cache=True, error_model="numpy")
+def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Eigenvalues and eigenvectors of a symmetric ``g`` (n, n), for the small Gram
+    matrices of :func:`_jacobi_svd`: (values (n,), unsorted; vectors (n, n), one per
+    *row*, ``vectors @ g @ vectors.T`` diagonal; converged).
+
+    Householder reduction to a tridiagonal matrix, then the implicit QL iteration with
+    Wilkinson's shift, as EISPACK's ``tred2`` and ``tql2`` (the same steps as JAMA's
+    ``EigenvalueDecomposition``). LAPACK's syevd does the same for these sizes but costs
+    more in its calling than in its arithmetic here: 14 against 7 µs at 12 x 12, 42
+    against 21 at 20 x 20 (measured in one process on these machines). Not converged
+    (``QL_ITERATIONS`` per eigenvalue, or a non-finite value or vector): the caller falls
+    back."""
+    n = g.shape[0]
+    v = g.copy()
+    d = np.empty(n)
+    e = np.zeros(n)
+    if n == 0:
+        return d, v, True
+    for j in range(n):
+        d[j] = v[n - 1, j]
+    # tred2: v becomes the accumulated reflections, (d, e) the tridiagonal
+    for i in range(n - 1, 0, -1):
+        scale = 0.0
+        h = 0.0
+        for k in range(i):
+            scale += abs(d[k])
+        if scale == 0.0:
+            e[i] = d[i - 1]
+            for j in range(i):
+                d[j] = v[i - 1, j]
+                v[i, j] = 0.0
+                v[j, i] = 0.0
+        else:
+            for k in range(i):
+                d[k] /= scale
+                h += d[k] * d[k]
+            f = d[i - 1]
+            gg = -math.sqrt(h) if f > 0.0 else math.sqrt(h)
+            e[i] = scale * gg
+            h -= f * gg
+            d[i - 1] = f - gg
+            for j in range(i):
+                e[j] = 0.0
+            for j in range(i):
+                f = d[j]
+                v[j, i] = f
+                gg = e[j] + v[j, j] * f
+                for k in range(j + 1, i):
+                    gg += v[k, j] * d[k]
+                    e[k] += v[k, j] * f
+                e[j] = gg
+            f = 0.0
+            for j in range(i):
+                e[j] /= h
+                f += e[j] * d[j]
+            hh = f / (h + h)
+            for j in range(i):
+                e[j] -= hh * d[j]
+            for j in range(i):
+                f = d[j]
+                gg = e[j]
+                for k in range(j, i):
+                    v[k, j] -= f * e[k] + gg * d[k]
+                d[j] = v[i - 1, j]
+                v[i, j] = 0.0
+        d[i] = h
+    for i in range(n - 1):
+        v[n - 1, i] = v[i, i]
+        v[i, i] = 1.0
+        h = d[i + 1]
+        if h != 0.0:
+            for k in range(i + 1):
+                d[k] = v[k, i + 1] / h
+            for j in range(i + 1):
+                gg = 0.0
+                for k in range(i + 1):
+                    gg += v[k, i + 1] * v[k, j]
+                for k in range(i + 1):
+                    v[k, j] -= gg * d[k]
+        for k in range(i + 1):
+            v[k, i + 1] = 0.0
+    for j in range(n):
+        d[j] = v[n - 1, j]
+        v[n - 1, j] = 0.0
+    v[n - 1, n - 1] = 1.0
+    # tql2, rotating the rows of w = vᵀ (contiguous) rather than the columns of v
+    w = np.ascontiguousarray(v.T)
+    for i in range(1, n):
+        e[i - 1] = e[i]
+    e[n - 1] = 0.0
+    f = 0.0
+    tst1 = 0.0
+    eps = 2.220446049250313e-16
+    converged = True
+    for low in range(n):
+        tst1 = max(tst1, abs(d[low]) + abs(e[low]))
+        m = low
+        while m < n - 1 and abs(e[m]) > eps * tst1:
+            m += 1
+        if m > low:
+            done = False
+            for _ in range(QL_ITERATIONS):
+                gg = d[low]
+                p = (d[low + 1] - gg) / (2.0 * e[low])
+                r = math.hypot(p, 1.0)
+                if p < 0.0:
+                    r = -r
+                d[low] = e[low] / (p + r)
+                d[low + 1] = e[low] * (p + r)
+                dl1 = d[low + 1]
+                h = gg - d[low]
+                for i in range(low + 2, n):
+                    d[i] -= h
+                f += h
+                p = d[m]
+                c = c2 = c3 = 1.0
+                el1 = e[low + 1]
+                sn = s2 = 0.0
+                for i in range(m - 1, low - 1, -1):
+                    c3 = c2
+                    c2 = c
+                    s2 = sn
+                    gg = c * e[i]
+                    h = c * p
+                    r = math.hypot(p, e[i])
+                    e[i + 1] = sn * r
+                    sn = e[i] / r
+                    c = p / r
+                    p = c * d[i] - sn * gg
+                    d[i + 1] = h + sn * (c * gg + sn * d[i])
+                    wi, wj = w[i], w[i + 1]
+                    for k in range(n):
+                        x = wj[k]
+                        wj[k] = sn * wi[k] + c * x
+                        wi[k] = c * wi[k] - sn * x
+                p = -sn * s2 * c3 * el1 * e[low] / dl1
+                e[low] = sn * p
+                d[low] = c * p
+                if not abs(e[low]) > eps * tst1:  # a NaN never converges
+                    done = True
+                    break
+            converged = converged and done
+        d[low] += f
+        e[low] = 0.0
+    for i in range(n):  # a NaN passes every convergence test above: look for it
+        converged = converged and math.isfinite(d[i])
+        for k in range(n):
+            converged = converged and math.isfinite(w[i, k])
+    return d, w, converged
 
 
 @njit(cache=True, error_model="numpy")
@@ -432,10 +612,16 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     (u (m, m), s (m,) descending, vt (m, n), settled)."""
     m, n = a.shape
     # Uᵀ, one row per rotated row (its rotations are contiguous), and Uᵀ a
+    eigen_ok = True
     if turned:
-        _, vectors = np.linalg.eigh(_a_bt(a, a))
-        ut = np.ascontiguousarray(vectors.T)
-        b = _at_b(vectors, a)
+        _, ut, eigen_ok = symmetric_eigen(_gram(a))
+        b = np.zeros((m, n))
+        for i in range(m):
+            bi = b[i]
+            for k in range(m):
+                x, ak = ut[i, k], a[k]
+                for c in range(n):
+                    bi[c] += x * ak[c]
     else:
         ut = np.eye(m)
         b = a.copy()
@@ -443,14 +629,14 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     tol = 2.220446049250313e-16 * m
     settled = False
     for i in range(m):
-        norms[i] = _dot(b[i], b[i])
+        norms[i] = _free_dot(b[i], b[i]) if turned else _dot(b[i], b[i])
     for _ in range(40):
         rotated = False
         for i in range(m - 1):
             bi, ui = b[i], ut[i]
             for j in range(i + 1, m):
                 bj = b[j]
-                gamma = _dot(bi, bj)
+                gamma = _free_dot(bi, bj) if turned else _dot(bi, bj)
                 alpha, beta = norms[i], norms[j]
                 if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
                     continue
@@ -468,8 +654,12 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
                     x, y = ui[r], uj[r]
                     ui[r] = cs * x - sn * y
                     uj[r] = sn * x + cs * y
-                norms[i] = _dot(bi, bi)
-                norms[j] = _dot(bj, bj)
+                if turned:
+                    norms[i] = _free_dot(bi, bi)
+                    norms[j] = _free_dot(bj, bj)
+                else:
+                    norms[i] = _dot(bi, bi)
+                    norms[j] = _dot(bj, bj)
         if not rotated:
             settled = True
             break
@@ -488,7 +678,7 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
         if s[i] > 0.0:
             for c in range(n):
                 vt[k, c] = b[i, c] / s[i]
-    return u_out, s_out, vt, settled
+    return u_out, s_out, vt, settled and eigen_ok
 
 
 @njit(cache=True)
@@ -660,6 +850,13 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
     return _minus(proj, _mm(_a_bt(proj, basis), basis))  # N (I - V_r V_r^T)
 
 
+#: A joint is saturated (another pass) when it is past a bound by more than this, relative
+#: to max(1, |candidate qdot|): a level whose velocities reach 1e3 leaves joints past
+#: their bound by 5e-12 in its rounding, and each would cost a pass that changes nothing
+#: beyond the rounding (the task scaling ignores overs below 1e-9 anyway).
+SATURATION_TOLERANCE = 1e-12
+
+
 @njit(cache=True)
 def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, lower: np.ndarray,
            upper: np.ndarray, weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
@@ -695,14 +892,16 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
         delta, rank, smin, damp, basis, inverted = _increment(a, b, start, p, exact, epsilon,
                                                               max_damping)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
+        size = 1.0  # max(1, |candidate|), NaN left out
         for i in range(n):
             candidate[i] = start[i] + delta[i]
+            size = max(size, abs(candidate[i]))
             over = -np.inf if saturated[i] else max(candidate[i] - upper[i], lower[i] - candidate[i])
             if math.isnan(over) and not math.isnan(worst_over):
                 worst, worst_over = i, over
             elif over > worst_over:
                 worst, worst_over = i, over
-        if worst_over <= 1e-12 or used > max_passes:
+        if worst_over <= SATURATION_TOLERANCE * size or used > max_passes:
             break
         sat_rows[n_sat] = worst
         sat_values[n_sat] = upper[worst] if candidate[worst] > upper[worst] else lower[worst]

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import hyperik_pin as hk
+from hyperik_pin._kernels import SATURATION_TOLERANCE
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
 from hyperik_pin.solvers.base import LevelReport, Solution
@@ -258,7 +259,8 @@ class ReferenceLevels(RecursiveSolver):
             over = np.maximum(candidate - upper, lower - candidate)
             over[sat_rows] = -np.inf
             worst = int(np.argmax(over))
-            if over[worst] <= 1e-12 or used > self.max_saturation_passes:
+            size = max(1.0, float(np.max(np.abs(candidate), initial=0.0)))
+            if over[worst] <= SATURATION_TOLERANCE * size or used > self.max_saturation_passes:
                 break
             sat_rows.append(worst)
             sat_values.append(float(upper[worst] if candidate[worst] > upper[worst]
@@ -822,6 +824,42 @@ def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -
         controller = hk.Controller(robot, obstacles, target, method,
                                    hk.ControllerSettings(**options), pose)
         assert not controller.compiled_rows, (method, options, pose)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_symmetric_eigen_diagonalises_gram_matrices(seed: int) -> None:
+    """The turned SVD's eigen-solver (tridiagonal reduction, then implicit QL) on the
+    Gram matrices it is given: graded, rank-deficient, with zero rows, and rows of the
+    identity among others (saturated joints), 1 to 36 rows. Its rows are orthonormal
+    eigenvectors and its values LAPACK's, to rounding; a NaN entry is reported as not
+    converged (the SVD then falls back to LAPACK)."""
+    from hyperik_pin._kernels import _gram, symmetric_eigen
+
+    rng = np.random.default_rng(98_000 + seed)
+    for trial in range(150):
+        m = int(rng.integers(1, 37))
+        a = rng.normal(size=(m, 50)) * np.logspace(0, -rng.uniform(0, 8), m)[:, None]
+        kind = trial % 4
+        if kind == 1:
+            a = rng.normal(size=(m, max(1, m // 2))) @ rng.normal(size=(max(1, m // 2), 50))
+        elif kind == 2:
+            a[rng.random(m) < 0.3] = 0.0
+        elif kind == 3:
+            a[: m // 2] = np.eye(50)[rng.choice(50, m // 2, replace=False)]
+        g = _gram(a)
+        np.testing.assert_allclose(g, a @ a.T, rtol=0, atol=1e-14 * max(np.abs(g).max(), 1.0))
+        np.testing.assert_array_equal(g, g.T)
+        values, vectors, converged = symmetric_eigen(g)
+        assert converged, (trial, m)
+        size = np.abs(g).max()
+        np.testing.assert_allclose(vectors @ vectors.T, np.eye(m), rtol=0, atol=1e-14 * m)
+        np.testing.assert_allclose(vectors @ g @ vectors.T, np.diag(values), rtol=0,
+                                   atol=1e-15 * m * size)
+        np.testing.assert_allclose(np.sort(values), np.linalg.eigvalsh(g), rtol=0,
+                                   atol=1e-15 * m * size)
+    bad = np.eye(4)
+    bad[1, 2] = bad[2, 1] = np.nan
+    assert not symmetric_eigen(bad)[2]
 
 
 @pytest.mark.parametrize("which", ["thin_svd", "turned"])
