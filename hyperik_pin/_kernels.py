@@ -752,10 +752,12 @@ def _unweighted_rows(a: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np
 
 
 @njit(cache=True)
-def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray) -> np.ndarray:
+def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray,
+                      diagonal: bool = False) -> np.ndarray:
     """:func:`weighted_projector` from its rows already in the null space (k, n) and their
     shares (k,): ``Σ w_i u_i (u_iᵀ N)``, a sum of k outer products (2 k n² multiply-adds,
-    where forming the n x n sum first and then multiplying by N takes n³ more)."""
+    where forming the n x n sum first and then multiplying by N takes n³ more; k n² for a
+    ``diagonal`` N)."""
     n = proj.shape[1]
     k = rows.shape[0]
     order = np.arange(k)  # stable insertion sort by decreasing share
@@ -789,7 +791,7 @@ def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray) -> 
     for e in range(count):
         for c in range(n):
             weighted[e, c] = kept[e] * basis[e, c]
-    return _at_b(weighted, _mm(basis, proj))
+    return _at_b(weighted, _times_diagonal(basis, proj) if diagonal else _mm(basis, proj))
 
 
 @njit(cache=True)
@@ -803,13 +805,25 @@ def _minus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _times_diagonal(a: np.ndarray, proj: np.ndarray) -> np.ndarray:
+    """``a @ proj`` for a diagonal ``proj`` (n, n): a's columns scaled, m n products
+    where the dense product takes m n²."""
+    out = np.empty(a.shape)
+    for i in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            out[i, c] = a[i, c] * proj[c, c]
+    return out
+
+
+@njit(cache=True)
 def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, exact: bool,
-               epsilon: float, max_damping: float
+               epsilon: float, max_damping: float, diagonal: bool
                ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
     """One level's increment (``RecursiveSolver.solve``): (delta, rank, σ_min, λ, V_rᵀ,
-    the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``)."""
+    the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``).
+    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
     if exact:
-        ap = _mm(a, proj)
+        ap = _times_diagonal(a, proj) if diagonal else _mm(a, proj)
         inv, rank, smin, damp, basis = damped_inverse(ap, epsilon, max_damping)
         rate = _mv(a, qdot)
         gap = np.empty(b.shape[0])
@@ -822,11 +836,11 @@ def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
 
 @njit(cache=True)
 def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, proj: np.ndarray,
-                      weights: np.ndarray, exact: bool, weighted: bool, epsilon: float
-                      ) -> np.ndarray:
+                      weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
+                      diagonal: bool) -> np.ndarray:
     """The projector a level passes below (``RecursiveSolver.solve``), from its rows
     ``a``, the rows its inverse was formed of and their V_rᵀ (:func:`_increment`), and
-    the projector it was solved in."""
+    the projector it was solved in (``diagonal``: a diagonal one)."""
     n = proj.shape[1]
     m = weights.shape[0]
     partial = False
@@ -839,9 +853,10 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
     if exact:
         if partial:  # the rows of diag(h)⁻¹ a N from a N, formed already
             rows, on = _unweighted_rows(inverted, weights)
-            removed = _shared_projector(rows, share[on], proj)
+            removed = _shared_projector(rows, share[on], proj, diagonal)
         else:
-            removed = _at_b(basis, _mm(basis, proj))
+            removed = _at_b(basis, _times_diagonal(basis, proj) if diagonal
+                            else _mm(basis, proj))
         return _minus(proj, removed)
     if partial:  # N (I - W), W the weighted projector of the rows on their own
         identity = np.eye(n)
@@ -860,12 +875,15 @@ SATURATION_TOLERANCE = 1e-12
 @njit(cache=True)
 def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, lower: np.ndarray,
            upper: np.ndarray, weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
-           max_damping: float, max_passes: int, passes_projector: bool
+           max_damping: float, max_passes: int, passes_projector: bool, diagonal: bool
            ) -> tuple[np.ndarray, np.ndarray, int, float, float, int]:
     """One level with saturation in the null space and task scaling (``RecursiveSolver.solve``).
     The projector it passes below is formed once, in the last saturation pass's null
     space, and only if ``passes_projector`` (a level above others); else ``proj`` is
-    returned as it came."""
+    returned as it came. ``diagonal``: ``proj`` is the joint bounds' projector, diagonal
+    with entries 0 and 1 (:func:`solve_stack`); its saturated joints' rows are then rows
+    of the identity or zero, and the null space of the saturated joints is ``proj`` with
+    their entries zeroed, which the dense algebra gives too, to the bit."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -877,7 +895,15 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
         used += 1
         p = proj
         start = qdot
-        if n_sat:
+        if n_sat and diagonal:
+            p = proj.copy()
+            start = qdot.copy()
+            for j in range(n_sat):
+                row = sat_rows[j]
+                if proj[row, row] != 0.0:  # a zero row moves nothing
+                    start[row] = qdot[row] + (sat_values[j] - qdot[row])
+                    p[row, row] = 0.0
+        elif n_sat:
             sp = np.empty((n_sat, n))
             gap = np.empty(n_sat)
             for j in range(n_sat):
@@ -890,7 +916,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
         delta, rank, smin, damp, basis, inverted = _increment(a, b, start, p, exact, epsilon,
-                                                              max_damping)
+                                                              max_damping, diagonal)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
         size = 1.0  # max(1, |candidate|), NaN left out
         for i in range(n):
@@ -920,8 +946,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     out = np.empty(n)
     for i in range(n):
         out[i] = qdot[i] + scale * (candidate[i] - qdot[i])
-    new_proj = (_passed_projector(a, inverted, basis, p, weights, exact, weighted, epsilon)
-                if passes_projector else proj)
+    new_proj = (_passed_projector(a, inverted, basis, p, weights, exact, weighted, epsilon,
+                                  diagonal) if passes_projector else proj)
     return out, new_proj, rank, smin, damp, used
 
 
@@ -957,13 +983,15 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
     for k in range(n_levels):
         if offsets[k + 1] > offsets[k]:
             last = k
+    diagonal = True  # the bounds' projector, until a level passes its own
     for k in range(n_levels):
         lo, hi = offsets[k], offsets[k + 1]
         if hi == lo:
             continue
         qdot, proj, rank, smin, damp, used = _level(
             np.ascontiguousarray(a[lo:hi]), b[lo:hi], qdot, proj, lower, upper, weights[lo:hi],
-            exact, weighted, epsilon, max_damping, max_passes, k < last)
+            exact, weighted, epsilon, max_damping, max_passes, k < last, diagonal)
+        diagonal = False
         ranks[k], smins[k], damps[k] = rank, smin, damp
         passes += used
     return qdot, ranks, smins, damps, passes
