@@ -611,20 +611,30 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     ``turned``, U starts from the eigenvectors of ``a aᵀ`` (:data:`TURNED_ROWS`). Returns
     (u (m, m), s (m,) descending, vt (m, n), settled)."""
     m, n = a.shape
+    # a scaled by a power of two to entries below 1 (exactly: the same factors, bit for
+    # bit, but for s scaled back at the end), so that rows of 1e-150 or 1e150 neither
+    # underflow nor overflow in the Gram matrix, the eigen-solver or the squared norms
+    top = 0.0
+    for i in range(m):
+        for c in range(n):
+            top = max(top, abs(a[i, c]))
+    exponent = math.frexp(top)[1] if 0.0 < top < math.inf else 0
+    scaled = a * math.ldexp(1.0, -exponent)
     # Uᵀ, one row per rotated row (its rotations are contiguous), and Uᵀ a
-    eigen_ok = True
     if turned:
-        _, ut, eigen_ok = symmetric_eigen(_gram(a))
+        _, ut, eigen_ok = symmetric_eigen(_gram(scaled))
+        if not eigen_ok:  # thin_svd calls LAPACK
+            return np.empty((m, m)), np.empty(m), np.empty((m, n)), False
         b = np.zeros((m, n))
         for i in range(m):
             bi = b[i]
             for k in range(m):
-                x, ak = ut[i, k], a[k]
+                x, ak = ut[i, k], scaled[k]
                 for c in range(n):
                     bi[c] += x * ak[c]
     else:
         ut = np.eye(m)
-        b = a.copy()
+        b = scaled
     norms = np.empty(m)
     tol = 2.220446049250313e-16 * m
     settled = False
@@ -672,13 +682,13 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     vt = np.zeros((m, n))
     for k in range(m):
         i = order[k]
-        s_out[k] = s[i]
+        s_out[k] = math.ldexp(s[i], exponent)
         for r in range(m):
             u_out[r, k] = ut[i, r]
         if s[i] > 0.0:
             for c in range(n):
                 vt[k, c] = b[i, c] / s[i]
-    return u_out, s_out, vt, settled and eigen_ok
+    return u_out, s_out, vt, settled
 
 
 @njit(cache=True)
@@ -866,10 +876,14 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
 
 
 #: A joint is saturated (another pass) when it is past a bound by more than this, relative
-#: to max(1, |candidate qdot|): a level whose velocities reach 1e3 leaves joints past
-#: their bound by 5e-12 in its rounding, and each would cost a pass that changes nothing
-#: beyond the rounding (the task scaling ignores overs below 1e-9 anyway).
+#: to max(1, |candidate qdot|), and by more than :data:`SATURATION_CAP` whatever the size:
+#: a level whose velocities reach 1e3 leaves joints past their bound by 5e-12 in its
+#: rounding, and each would cost a pass that changes nothing beyond the rounding.
 SATURATION_TOLERANCE = 1e-12
+#: The largest that tolerance gets [rad/s]: the task scaling's own (it ignores overs
+#: below 1e-9), so that one fast joint (an unbounded one at 1e7 rad/s) does not let
+#: another stay 5e-6 past its bound, to be scaled instead of saturated.
+SATURATION_CAP = 1e-9
 
 
 @njit(cache=True)
@@ -927,7 +941,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 worst, worst_over = i, over
             elif over > worst_over:
                 worst, worst_over = i, over
-        if worst_over <= SATURATION_TOLERANCE * size or used > max_passes:
+        if worst_over <= min(SATURATION_TOLERANCE * size, SATURATION_CAP) or used > max_passes:
             break
         sat_rows[n_sat] = worst
         sat_values[n_sat] = upper[worst] if candidate[worst] > upper[worst] else lower[worst]

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import hyperik_pin as hk
-from hyperik_pin._kernels import SATURATION_TOLERANCE
+from hyperik_pin._kernels import SATURATION_CAP, SATURATION_TOLERANCE
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
 from hyperik_pin.solvers.base import LevelReport, Solution
@@ -260,7 +260,8 @@ class ReferenceLevels(RecursiveSolver):
             over[sat_rows] = -np.inf
             worst = int(np.argmax(over))
             size = max(1.0, float(np.max(np.abs(candidate), initial=0.0)))
-            if over[worst] <= SATURATION_TOLERANCE * size or used > self.max_saturation_passes:
+            tolerance = min(SATURATION_TOLERANCE * size, SATURATION_CAP)
+            if over[worst] <= tolerance or used > self.max_saturation_passes:
                 break
             sat_rows.append(worst)
             sat_values.append(float(upper[worst] if candidate[worst] > upper[worst]
@@ -860,6 +861,27 @@ def test_symmetric_eigen_diagonalises_gram_matrices(seed: int) -> None:
     bad = np.eye(4)
     bad[1, 2] = bad[2, 1] = np.nan
     assert not symmetric_eigen(bad)[2]
+
+
+@pytest.mark.parametrize("scale", [1e-150, 1e-90, 1e90, 1e150])
+def test_turned_svd_at_extreme_scales(scale: float) -> None:
+    """Rows of 1e-150 to 1e150: the turned rotations still settle on LAPACK's singular
+    values (their Gram matrix is formed from the rows scaled by a power of two: without
+    it, rows of 1e-90 underflow in the eigen-solver, which then reports convergence on
+    eigenvalues 12 % off, and rows of 1e90 overflow)."""
+    from hyperik_pin._kernels import _jacobi_svd
+
+    rng = np.random.default_rng(99_000)
+    for _ in range(20):
+        m = int(rng.integers(9, 29))
+        a = rng.normal(size=(m, 50)) * np.logspace(0, -4, m)[:, None] * scale
+        u, s, vt, settled = _jacobi_svd(a, True)
+        assert settled
+        s_ref = np.linalg.svd(a, compute_uv=False)
+        np.testing.assert_allclose(s / scale, s_ref / scale, rtol=0, atol=1e-13 * s_ref[0] / scale)
+        np.testing.assert_allclose(u.T @ u, np.eye(m), atol=1e-13)
+        np.testing.assert_allclose(((u * s) @ vt) / scale, a / scale, rtol=0,
+                                   atol=1e-13 * s_ref[0] / scale)
 
 
 @pytest.mark.parametrize("which", ["thin_svd", "turned"])

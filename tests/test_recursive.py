@@ -340,6 +340,24 @@ def test_joint_at_its_upper_bound_moves_down_for_a_coupled_task(method: str) -> 
     np.testing.assert_allclose(a @ qdot, b, atol=1e-12)
 
 
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_a_fast_joint_does_not_excuse_another_joints_overshoot(method: str) -> None:
+    """An unbounded joint at 1e7 rad/s beside a joint that the task pushes 5e-6 past its
+    bound: that joint is saturated (the other joint of its row takes the rest), not left
+    to the task scaling, which would slow the whole level. The saturation tolerance is
+    relative to the level's velocities but never above 1e-9."""
+    a = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    b = np.array([1e7, 2e-3 + 1e-5])
+    lower, upper = np.array([-np.inf, -1.0, -1.0]), np.array([np.inf, 1e-3, 1.0])
+    solution = get_solver(method).solve(StackProblem(lower, upper,
+                                                     (Level.from_equalities("t", a, b),)))
+    assert solution.qdot[0] == pytest.approx(1e7, rel=1e-15)  # not scaled
+    assert solution.qdot[1] == pytest.approx(1e-3, abs=1e-15)  # saturated at its bound
+    assert solution.levels[0].iterations == 2
+    if method == "exact":  # the other joint of the row takes the rest (3.21)
+        np.testing.assert_allclose(a @ solution.qdot, b, rtol=1e-15, atol=1e-12)
+
+
 # ---------------------------------------------------------------- JointLimitTask
 def _task(limit: float = 1.0, band: float = 0.1, vmax: float = 2.0,
           activation: str = "smooth") -> JointLimitTask:
