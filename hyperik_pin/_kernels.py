@@ -604,6 +604,10 @@ def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     return d, w, converged
 
 
+#: Entries of a :func:`_jacobi_svd` input within these bounds are taken as they are.
+_UNSCALED_LOW, _UNSCALED_HIGH = 2.0 ** -200, 2.0 ** 200
+
+
 @njit(cache=True, error_model="numpy")
 def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Thin SVD of ``a`` (m, n), m <= n, by one-sided Jacobi rotations of its rows
@@ -611,15 +615,21 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     ``turned``, U starts from the eigenvectors of ``a aᵀ`` (:data:`TURNED_ROWS`). Returns
     (u (m, m), s (m,) descending, vt (m, n), settled)."""
     m, n = a.shape
-    # a scaled by a power of two to entries below 1 (exactly: the same factors, bit for
-    # bit, but for s scaled back at the end), so that rows of 1e-150 or 1e150 neither
-    # underflow nor overflow in the Gram matrix, the eigen-solver or the squared norms
+    # entries beyond 2^±200 scaled by a power of two to below 1 (exactly: the same
+    # factors, bit for bit, but for s scaled back at the end), so that rows of 1e-150 or
+    # 1e150 neither underflow nor overflow in the Gram matrix, the eigen-solver or the
+    # squared norms; the rest as they are (scaling every input read 1-3 % of a 13-joint
+    # solve)
     top = 0.0
     for i in range(m):
         for c in range(n):
             top = max(top, abs(a[i, c]))
-    exponent = math.frexp(top)[1] if 0.0 < top < math.inf else 0
-    scaled = a * math.ldexp(1.0, -exponent)
+    exponent = 0
+    if 0.0 < top < math.inf and not _UNSCALED_LOW < top < _UNSCALED_HIGH:
+        exponent = math.frexp(top)[1]
+        scaled = a * math.ldexp(1.0, -exponent)
+    else:
+        scaled = a.copy()
     # Uᵀ, one row per rotated row (its rotations are contiguous), and Uᵀ a
     if turned:
         _, ut, eigen_ok = symmetric_eigen(_gram(scaled))
@@ -682,7 +692,7 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     vt = np.zeros((m, n))
     for k in range(m):
         i = order[k]
-        s_out[k] = math.ldexp(s[i], exponent)
+        s_out[k] = math.ldexp(s[i], exponent) if exponent else s[i]
         for r in range(m):
             u_out[r, k] = ut[i, r]
         if s[i] > 0.0:
