@@ -726,6 +726,37 @@ def test_pair_points_are_kept_for_near_and_critical_pairs_only() -> None:
         pairs.points(np.array([1]), np.array([0]))  # far and not the nearest
 
 
+@pytest.mark.parametrize("exclusions", [True, False])
+def test_sphere_kernel_with_a_nan_link_agrees_with_the_table_scan(exclusions: bool) -> None:
+    """A link with a NaN end (a corrupted posture): its column of the table is NaN, no
+    pair of it is near, and each sphere's critical pair is the table scan's (np.argmin:
+    the NaN counts as nearest), with and without excluded pairs (the kernel's two paths);
+    a far sphere's nearest pairs keep their points."""
+    rng = np.random.default_rng(3)
+    n_links = 9
+    starts = np.cumsum(rng.normal(scale=0.2, size=(n_links, 3)), axis=0)
+    ends = np.vstack([starts[1:], starts[-1] + 0.1])
+    balls = tuple(sphere(f"s{k}", starts[2 * k] + [0.0, 0.0, 0.12 + 0.2 * k], 0.1,
+                         excluded_links=(0,) if exclusions and k == 1 else ())
+                  for k in range(4))
+    engine = DistanceEngine(balls, np.full(n_links, 0.01))
+    clean = engine.compute(starts, ends)
+    assert (clean.clearance < 0.1).any() and (clean.clearance.min(axis=1) > 0.1).any()
+    starts[4, 1] = np.nan
+    pairs = engine.compute(starts, ends)
+    assert np.isnan(pairs.clearance[:, 4]).all()
+    others = np.arange(n_links) != 4
+    np.testing.assert_array_equal(pairs.clearance[:, others], clean.clearance[:, others])
+    np.testing.assert_array_equal(pairs.near, pairs.clearance < 0.1)
+    state = ObstacleState.from_pairs(pairs)
+    scanned = ObstacleState.from_pairs(dataclasses.replace(pairs, critical_hint=None))
+    for field_name in ("clearance", "critical_link", "link_point", "obstacle_point", "normal"):
+        np.testing.assert_array_equal(getattr(state, field_name), getattr(scanned, field_name))
+    table = np.where(np.isnan(pairs.clearance), np.inf, pairs.clearance)
+    nearest = table == table.min(axis=1, keepdims=True)  # every tie of each row's minimum
+    assert np.all(pairs.point_index[nearest | pairs.near] >= 0)
+
+
 def test_sphere_kernel_critical_link_ties_go_to_the_first_and_skip_excluded() -> None:
     """A sphere above the joint of two collinear links is equally near both: its critical
     link is the first, or the second when the first is excluded (as np.argmin on the
