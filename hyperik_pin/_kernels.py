@@ -133,18 +133,10 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
                     j += 1
         critical[s] = j
         infl = influence[s]
-        if not any_excluded and not nan_seen and not lowest < infl:
-            # a far sphere: only its minimum has points, j and any tie after it
-            if lowest < math.inf:
-                for i in range(j, n_l):
-                    if clear[s, i] == lowest:
-                        index[s, i] = m
-                        if m < room:
-                            _pair_points(s, i, m, centers, radii, link_radius, a, v, inv_vv,
-                                         rows, links, normals, link_points, sphere_points)
-                        m += 1
-            continue
-        for i in range(n_l):
+        # a far sphere's pairs with points are its minimum's ties: from j on, when no pair
+        # is excluded or NaN (j is then the first of them)
+        first_marked = j if not (any_excluded or nan_seen or lowest < infl) else 0
+        for i in range(first_marked, n_l):
             d = clear[s, i]
             if excluded[s, i] or not (d < infl or (d <= lowest and d < math.inf)):
                 continue
@@ -430,11 +422,17 @@ JACOBI_ROWS = 8
 #: to eight). The rotations, not the Gram matrix, give the accuracy: the factors are those
 #: of ``a`` itself, to rounding, small singular values included. Measured on these
 #: machines against LAPACK's gesdd, in one process (graded rows), new / LAPACK: 0.32 at
-#: 9 x 50, 0.34 at 12 x 50 (the latency benchmark's obstacle level at 50 joints and 100
-#: spheres), 0.39 at 24 x 50, 0.62 at 28 x 50, 0.70-0.75 at 40 x 50, 0.69-0.81 at
-#: 48 x 50; 0.46-0.49 at 28 x 100, 0.49-0.59 at 40 x 100, 0.71-0.96 at 64 x 100 and
-#: 1.02-1.22 at 80 x 100.
+#: 9 x 50, 0.34-0.35 at 12 x 50 (the latency benchmark's obstacle level at 50 joints and
+#: 100 spheres), 0.39-0.41 at 24 x 50, 0.61-0.63 at 28 x 50, 0.65-0.75 at 40 x 50,
+#: 0.69-0.81 at 48 x 50; 0.46-0.49 at 28 x 100, 0.49-0.59 at 40 x 100, 0.71-0.96 at
+#: 64 x 100 and 1.02-1.22 at 80 x 100.
 TURNED_ROWS = 48
+
+
+@njit(cache=True, inline="always")
+def _row_dot(x: np.ndarray, y: np.ndarray, free: bool) -> float:
+    """:func:`_free_dot` if ``free``, else :func:`_dot` (its bits)."""
+    return _free_dot(x, y) if free else _dot(x, y)
 
 
 @njit(cache=True)
@@ -649,14 +647,14 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
     tol = 2.220446049250313e-16 * m
     settled = False
     for i in range(m):
-        norms[i] = _free_dot(b[i], b[i]) if turned else _dot(b[i], b[i])
+        norms[i] = _row_dot(b[i], b[i], turned)
     for _ in range(40):
         rotated = False
         for i in range(m - 1):
             bi, ui = b[i], ut[i]
             for j in range(i + 1, m):
                 bj = b[j]
-                gamma = _free_dot(bi, bj) if turned else _dot(bi, bj)
+                gamma = _row_dot(bi, bj, turned)
                 alpha, beta = norms[i], norms[j]
                 if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
                     continue
@@ -674,12 +672,8 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
                     x, y = ui[r], uj[r]
                     ui[r] = cs * x - sn * y
                     uj[r] = sn * x + cs * y
-                if turned:
-                    norms[i] = _free_dot(bi, bi)
-                    norms[j] = _free_dot(bj, bj)
-                else:
-                    norms[i] = _dot(bi, bi)
-                    norms[j] = _dot(bj, bj)
+                norms[i] = _row_dot(bi, bi, turned)
+                norms[j] = _row_dot(bj, bj, turned)
         if not rotated:
             settled = True
             break
@@ -925,6 +919,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             for j in range(n_sat):
                 row = sat_rows[j]
                 if proj[row, row] != 0.0:  # a zero row moves nothing
+                    # qdot + (value - qdot), not value: the dense algebra's rounding
                     start[row] = qdot[row] + (sat_values[j] - qdot[row])
                     p[row, row] = 0.0
         elif n_sat:
