@@ -450,6 +450,17 @@ def _gram(a: np.ndarray) -> np.ndarray:
 QL_ITERATIONS = 60
 
 
+@njit(cache=True, inline="always")
+def _hypot(x: float, y: float) -> float:
+    """``sqrt(x² + y²)``, through ``math.hypot`` only where the squares could overflow or
+    underflow (libm's hypot, exact to the last bit, costs about a fifth of a 12 x 12
+    eigen-solve in its calls; the square root differs from it by an ulp at most)."""
+    ax, ay = abs(x), abs(y)
+    if max(ax, ay) < 1e150 and min(ax, ay) > 1e-150:
+        return math.sqrt(x * x + y * y)
+    return math.hypot(x, y)
+
+
 @njit(cache=True, error_model="numpy")
 def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     """Eigenvalues and eigenvectors of a symmetric ``g`` (n, n), for the small Gram
@@ -555,7 +566,7 @@ def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
             for _ in range(QL_ITERATIONS):
                 gg = d[low]
                 p = (d[low + 1] - gg) / (2.0 * e[low])
-                r = math.hypot(p, 1.0)
+                r = _hypot(p, 1.0)
                 if p < 0.0:
                     r = -r
                 d[low] = e[low] / (p + r)
@@ -575,7 +586,7 @@ def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
                     s2 = sn
                     gg = c * e[i]
                     h = c * p
-                    r = math.hypot(p, e[i])
+                    r = _hypot(p, e[i])
                     e[i + 1] = sn * r
                     sn = e[i] / r
                     c = p / r
@@ -709,13 +720,10 @@ def thin_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
-                   ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
-    """(J^#, rank, σ_min, λ, V_r^T) of ``a`` (m, n): :func:`hyperik_pin.solvers.linalg.damped_pinv`."""
-    m, n = a.shape
-    if m == 0 or n == 0:
-        return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
-    u, s, vt = thin_svd(a)
+def _damped_values(s: np.ndarray, epsilon: float, max_damping: float
+                   ) -> tuple[np.ndarray, int, float, float]:
+    """The damping of :func:`damped_inverse` from the singular values ``s`` (descending):
+    (``s / (s² + λ²)``, zero from the rank on; rank; σ_min; λ)."""
     sigma_min = s[s.shape[0] - 1]
     lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
     tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
@@ -725,8 +733,43 @@ def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
     inv_s = np.zeros(s.shape[0])
     for i in range(rank):
         inv_s[i] = s[i] / (s[i] * s[i] + lam2)
+    return inv_s, rank, sigma_min, math.sqrt(lam2)
+
+
+@njit(cache=True)
+def damped_inverse(a: np.ndarray, epsilon: float, max_damping: float
+                   ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
+    """(J^#, rank, σ_min, λ, V_r^T) of ``a`` (m, n): :func:`hyperik_pin.solvers.linalg.damped_pinv`."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros((n, m)), 0, 0.0, 0.0, np.zeros((0, n))
+    u, s, vt = thin_svd(a)
+    inv_s, rank, sigma_min, damping = _damped_values(s, epsilon, max_damping)
     matrix = _inverse_from_svd(u, inv_s, vt)
-    return matrix, rank, sigma_min, math.sqrt(lam2), np.ascontiguousarray(vt[:rank])
+    return matrix, rank, sigma_min, damping, np.ascontiguousarray(vt[:rank])
+
+
+@njit(cache=True)
+def damped_solve(a: np.ndarray, rhs: np.ndarray, epsilon: float, max_damping: float
+                 ) -> tuple[np.ndarray, int, float, float, np.ndarray]:
+    """(J^# rhs, rank, σ_min, λ, V_r^T) of ``a`` (m, n) and ``rhs`` (m,): what
+    :func:`damped_inverse` gives, applied to ``rhs`` through the factors,
+    ``V_r (diag(s / (s² + λ²)) (U_rᵀ rhs))``, without forming J^# (r (m + n) products
+    where J^# alone takes m² n)."""
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros(n), 0, 0.0, 0.0, np.zeros((0, n))
+    u, s, vt = thin_svd(a)
+    inv_s, rank, sigma_min, damping = _damped_values(s, epsilon, max_damping)
+    x = np.zeros(n)
+    for k in range(rank):
+        coef = 0.0
+        for i in range(m):
+            coef += u[i, k] * rhs[i]
+        coef *= inv_s[k]
+        for c in range(n):
+            x[c] += coef * vt[k, c]
+    return x, rank, sigma_min, damping, np.ascontiguousarray(vt[:rank])
 
 
 @njit(cache=True)
@@ -838,14 +881,14 @@ def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
     ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
     if exact:
         ap = _times_diagonal(a, proj) if diagonal else _mm(a, proj)
-        inv, rank, smin, damp, basis = damped_inverse(ap, epsilon, max_damping)
         rate = _mv(a, qdot)
         gap = np.empty(b.shape[0])
         for i in range(b.shape[0]):
             gap[i] = b[i] - rate[i]
-        return _mv(inv, gap), rank, smin, damp, basis, ap
-    inv, rank, smin, damp, basis = damped_inverse(a, epsilon, max_damping)
-    return _mv(proj, _mv(inv, b)), rank, smin, damp, basis, a
+        delta, rank, smin, damp, basis = damped_solve(ap, gap, epsilon, max_damping)
+        return delta, rank, smin, damp, basis, ap
+    x, rank, smin, damp, basis = damped_solve(a, b, epsilon, max_damping)
+    return _mv(proj, x), rank, smin, damp, basis, a
 
 
 @njit(cache=True)

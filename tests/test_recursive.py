@@ -564,3 +564,38 @@ def test_mis_shaped_problem_is_a_clear_error(method: str) -> None:
         with pytest.raises(SolverError, match=r"shapes .* do not match|expected \(4,\)"):
             get_solver(method).solve(problem)
     assert get_solver(method).solve(StackProblem(*bounds, (good,))).qdot.shape == (n,)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_damped_solve_applies_the_damped_inverse(seed: int) -> None:
+    """``damped_solve`` (the solvers' increments) gives ``damped_inverse``'s J^# applied to
+    the right-hand side, and the same rank, σ_min, λ and V_rᵀ: full rank, near and past a
+    singularity, rank-deficient, wide and tall, and the row counts of every SVD path."""
+    from hyperik_pin._kernels import damped_inverse, damped_solve
+
+    rng = np.random.default_rng(9100 + seed)
+    m = (1, 2, 5, 9, 12, 30)[seed % 6]
+    n = m + int(rng.integers(0, 40)) if seed < 8 else max(1, m - 3)
+    k = min(m, n)
+    sigmas = np.sort(rng.uniform(0.05, 3.0, k))[::-1]
+    if seed % 3 == 1:
+        sigmas[-1] = 1e-3  # damped
+    elif seed % 3 == 2 and k > 1:
+        sigmas[-1] = 0.0  # rank-deficient
+    a = _matrix_with_singular_values(rng, m, n, sigmas)
+    rhs = rng.normal(size=m)
+    x, rank, smin, damp, basis = damped_solve(a, rhs, EPSILON, MAX_DAMPING)
+    matrix, rank_i, smin_i, damp_i, basis_i = damped_inverse(a, EPSILON, MAX_DAMPING)
+    np.testing.assert_allclose(x, matrix @ rhs, rtol=0, atol=1e-12 * max(1.0, np.abs(x).max()))
+    assert (rank, smin, damp) == (rank_i, smin_i, damp_i)
+    np.testing.assert_array_equal(basis, basis_i)
+    assert rank == k - (seed % 3 == 2 and k > 1)
+
+
+def test_damped_solve_of_an_empty_matrix() -> None:
+    from hyperik_pin._kernels import damped_solve
+
+    x, rank, smin, damp, basis = damped_solve(np.zeros((0, 4)), np.zeros(0), EPSILON,
+                                              MAX_DAMPING)
+    np.testing.assert_array_equal(x, np.zeros(4))
+    assert (rank, smin, damp, basis.shape) == (0, 0.0, 0.0, (0, 4))
