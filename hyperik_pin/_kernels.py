@@ -274,11 +274,15 @@ def all_finite(x: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
-               upper: np.ndarray) -> np.ndarray:
-    """``np.minimum(np.maximum(q + qdot dt, lower), upper)`` of (n,) vectors
-    (``Controller.integrate``; a NaN stays NaN, as with numpy)."""
-    out = np.empty(q.shape[0])
+def both_finite(x: np.ndarray, y: np.ndarray) -> bool:
+    """:func:`all_finite` of two 1-D arrays, in one call."""
+    return all_finite(x) and all_finite(y)
+
+
+@njit(cache=True, inline="always")
+def _euler_into(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+                upper: np.ndarray, out: np.ndarray) -> None:
+    """:func:`euler_step` into ``out`` (n,)."""
     for i in range(q.shape[0]):
         x = q[i] + qdot[i] * dt
         if not x >= lower[i]:  # np.maximum: NaN wins
@@ -286,6 +290,15 @@ def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
         if not x <= upper[i]:
             x = upper[i] if not math.isnan(x) else x
         out[i] = x
+
+
+@njit(cache=True)
+def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+               upper: np.ndarray) -> np.ndarray:
+    """``np.minimum(np.maximum(q + qdot dt, lower), upper)`` of (n,) vectors
+    (``Controller.integrate``; a NaN stays NaN, as with numpy)."""
+    out = np.empty(q.shape[0])
+    _euler_into(q, qdot, dt, lower, upper, out)
     return out
 
 
@@ -296,6 +309,23 @@ def same_values(x: np.ndarray, y: np.ndarray) -> bool:
         if not x[i] == y[i]:
             return False
     return True
+
+
+#: :func:`measured_state` codes: the measured q is not finite; it is finite; it is finite
+#: and the posture the last step landed on.
+Q_NOT_FINITE, Q_FINITE, Q_LANDED = 0, 1, 2
+
+
+@njit(cache=True)
+def measured_state(q: np.ndarray, landed: np.ndarray) -> int:
+    """``Controller._measure``'s two tests of a measured ``q`` (n,), in one call: is it
+    finite (:func:`all_finite`), and is it ``landed`` (:func:`same_values`; an empty
+    ``landed``: no landing to compare with). A ``Q_*`` code."""
+    if not all_finite(q):
+        return Q_NOT_FINITE
+    if landed.shape[0] == q.shape[0] and same_values(q, landed):
+        return Q_LANDED
+    return Q_FINITE
 
 
 @njit(cache=True)
@@ -1124,6 +1154,19 @@ def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_
             jacobian[1, k] = oz * ax - ox * az
             jacobian[2, k] = ox * ay - oy * ax
             jacobian[3, k], jacobian[4, k], jacobian[5, k] = ax, ay, az
+
+
+@njit(cache=True)
+def planar_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+                upper: np.ndarray, base: np.ndarray, steps: np.ndarray, start_maps: np.ndarray,
+                end_maps: np.ndarray, seg_index: np.ndarray, tip_maps: np.ndarray,
+                tip_joint: int, axis: np.ndarray, q_next: np.ndarray, starts: np.ndarray,
+                ends: np.ndarray, tip: np.ndarray, jacobian: np.ndarray) -> None:
+    """:func:`euler_step` of ``q`` into ``q_next`` (n,), then :func:`planar_kinematics`
+    at it, in one call (``Kinematics.advance``)."""
+    _euler_into(q, qdot, dt, lower, upper, q_next)
+    planar_kinematics(q_next, base, steps, start_maps, end_maps, seg_index, tip_maps,
+                      tip_joint, axis, starts, ends, tip, jacobian)
 
 
 @njit(cache=True)

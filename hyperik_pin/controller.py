@@ -15,11 +15,15 @@ import numpy as np
 
 from ._cascade import SOLVED, hqp_tick
 from ._kernels import (
+    Q_LANDED,
+    Q_NOT_FINITE,
     all_finite,
     axes_distance,
+    both_finite,
     closing_in,
     euler_step,
     joint_bounds,
+    measured_state,
     recursive_tick,
     same_values,
     stack_rows,
@@ -177,6 +181,9 @@ class _FixedInputs(NamedTuple):
 #: ``Controller._near`` when the last solve's near pairs are in the workspace.
 _NEAR_IN_WORKSPACE = NearPairs(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                np.zeros(0), np.zeros((0, 0)))
+#: The landed posture :func:`hyperik_pin._kernels.measured_state` compares with when the
+#: last tick left none.
+_NO_LANDING = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -400,14 +407,17 @@ class Controller:
         at t: (distances, target position, target velocity)."""
         kin = self.kinematics
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.robot.nv,) or not all_finite(q):
+        landed, self._landed = self._landed, None
+        code = (measured_state(q, _NO_LANDING if landed is None else landed[0])
+                if q.shape == (self.robot.nv,) else Q_NOT_FINITE)
+        if code == Q_NOT_FINITE:
             bad = (np.flatnonzero(~np.isfinite(q)) if q.shape == (self.robot.nv,)
                    else np.zeros(0, dtype=int))
             where = (f"q[{int(bad[0])}] (joint {self.robot.joint_names[int(bad[0])]!r}) is "
                      f"{q[int(bad[0])]}" if len(bad) else f"shape {q.shape}")
             raise StartStateError(f"measured q must be {self.robot.nv} finite angles: {where}")
-        landed, self._landed = self._landed, None
-        if landed is not None and same_values(q, landed[0]):
+        if code == Q_LANDED:
+            assert landed is not None
             state = landed[1]  # the step check left the kinematics and distances here
         else:
             kin.update(q)
@@ -418,7 +428,7 @@ class Controller:
         if not (target_pos.shape == target_vel.shape == (3,)):
             raise TargetError(f"target at t={t} must be a position and a velocity of shape "
                               f"(3,), got shapes {target_pos.shape}, {target_vel.shape}")
-        if not (all_finite(target_pos) and all_finite(target_vel)):
+        if not both_finite(target_pos, target_vel):
             raise TargetError(f"target at t={t} is not finite: {target_pos}, {target_vel}")
         return state, target_pos, target_vel
 
@@ -612,10 +622,13 @@ class Controller:
         if qdot.shape != q.shape:
             raise SolverError(f"{self.method}: qdot must be {q.shape[0]} velocities, got shape "
                               f"{qdot.shape}")
-        # the Euler step of integrate, in one compiled loop unless a subclass has its own
-        q_next = (euler_step(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
-                  if self._plain_integrate else self.integrate(q, qdot))
-        kin.update(q_next, copy=False)  # a fresh array of our own
+        # the Euler step of integrate, with the kinematics in one compiled call unless a
+        # subclass has its own step
+        if self._plain_integrate:
+            q_next = kin.advance(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
+        else:
+            q_next = self.integrate(q, qdot)
+            kin.update(q_next, copy=False)  # a fresh array of our own
         if now is None or guard is None:
             return q_next, self.distances.state(kin.segment_start, kin.segment_end), False
         state, below = self.distances.landing(kin.segment_start, kin.segment_end, now, guard)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels import planar_kinematics, planar_segments, tip_jacobian
+from ._kernels import euler_step, planar_kinematics, planar_segments, planar_step, tip_jacobian
 from ._kernels import reduced_jacobians as _reduced_jacobians
 from ._records import ArrayBlocks
 from .model import RobotModel
@@ -139,6 +139,8 @@ class PlanarSegments:
         n_seg = self.seg_index.shape[0]
         self._outputs = ArrayBlocks((((n_seg, 3), np.float64), ((n_seg, 3), np.float64),
                                      ((3,), np.float64)))
+        self._step_outputs = ArrayBlocks((((self.steps.shape[1] + 1,), np.float64),
+                                          *self._outputs.shapes))
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
@@ -152,6 +154,17 @@ class PlanarSegments:
         planar_kinematics(q, self.base, self.steps, self.starts, self.ends, self.seg_index,
                           self.tip, self.tip_joint, self.axis, starts, ends, tip, jacobian)
         return starts, ends, tip
+
+    def step_with_tip(self, q: FloatArray, qdot: FloatArray, dt: float, lower: FloatArray,
+                      upper: FloatArray, jacobian: FloatArray
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(q_next, starts, ends, tip position) of :meth:`with_tip` at the Euler step
+        ``q_next = euler_step(q, qdot, dt, lower, upper)``, in one compiled call."""
+        q_next, starts, ends, tip = self._step_outputs.take()
+        planar_step(q, qdot, dt, lower, upper, self.base, self.steps, self.starts, self.ends,
+                    self.seg_index, self.tip, self.tip_joint, self.axis, q_next, starts, ends,
+                    tip, jacobian)
+        return q_next, starts, ends, tip
 
 
 class Kinematics:
@@ -239,6 +252,23 @@ class Kinematics:
                               + self._translations)
         self.segment_end = (np.einsum("lij,lj->li", self._rotations, segs.end_local)
                             + self._translations)
+
+    def advance(self, q: FloatArray, qdot: FloatArray, dt: float, lower: FloatArray,
+                upper: FloatArray) -> FloatArray:
+        """:meth:`update` at the Euler step ``euler_step(q, qdot, dt, lower, upper)``
+        (float64 (n,) arrays; ``Controller.integrate``'s step), which it returns: one
+        compiled call for a planar chain."""
+        if self._planar is not None and self._planar.tip_joint >= 0:
+            self._tip_jacobian = None
+            (self.q, self.segment_start, self.segment_end,
+             self.tip_position) = self._planar.step_with_tip(q, qdot, dt, lower, upper,
+                                                             self._planar_jacobian)
+            self.joint_jacobian = self._planar_jacobian
+            self._data_stale = self._rotation_stale = True
+            return self.q
+        q_next = euler_step(q, qdot, dt, lower, upper)
+        self.update(q_next, copy=False)
+        return q_next
 
     @property
     def data(self) -> Any:

@@ -920,3 +920,23 @@ def test_small_svd_equals_lapack(seed: int, which: str) -> None:
         np.testing.assert_allclose(u.T @ u, np.eye(m), atol=1e-13)
         rank = int(np.count_nonzero(s > 1e-10 * s[0]))
         np.testing.assert_allclose(vt[:rank] @ vt[:rank].T, np.eye(rank), atol=1e-9)
+
+
+def test_measured_state_codes() -> None:
+    """``Controller._measure``'s one call: a non-finite q anywhere, the landed posture
+    (equal values, not the same array), another posture, no landing to compare with."""
+    from hyperik_pin._kernels import Q_FINITE, Q_LANDED, Q_NOT_FINITE, both_finite, measured_state
+
+    q = np.linspace(-1.0, 1.0, 7)
+    for bad in (np.nan, np.inf, -np.inf):
+        for i in (0, 3, 6):
+            broken = q.copy()
+            broken[i] = bad
+            assert measured_state(broken, q) == Q_NOT_FINITE
+            assert not both_finite(q, broken) and not both_finite(broken, q)
+    assert measured_state(q, q.copy()) == Q_LANDED
+    moved = q.copy()
+    moved[6] = np.nextafter(moved[6], 2.0)
+    assert measured_state(moved, q) == Q_FINITE
+    assert measured_state(q, np.zeros(0)) == Q_FINITE
+    assert both_finite(q, moved)

@@ -3,6 +3,7 @@ segment end points against the planar closed form (SPEC §2), the torus start po
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -311,3 +312,42 @@ def test_planar_joint_jacobians_equal_pinocchios(make_random_snake, random_q, se
                                    rtol=0, atol=1e-14)
         assert not kin._data_stale
         np.testing.assert_array_equal(kin.joint_jacobian, jac)  # the kernel's, kept
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+@pytest.mark.parametrize("seed", range(3))
+def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plane: str,
+                                               seed: int) -> None:
+    """``Kinematics.advance`` (one compiled call for a planar chain) lands where
+    ``euler_step`` then ``update`` land, bit for bit: q, the segments, the tip, the joint
+    Jacobians; steps past a limit are clipped as ``euler_step`` clips them, a NaN rate
+    stays NaN, and each call hands out fresh arrays."""
+    from hyperik_pin._kernels import euler_step
+
+    rng = np.random.default_rng(4400 + seed)
+    robot = make_random_snake(rng, plane)
+    fused, plain = Kinematics(robot), Kinematics(robot)
+    assert (fused._planar is not None and fused._planar.tip_joint >= 0) == (plane == "xz")
+    kept = []
+    for k in range(4):
+        q = random_q(rng, robot)
+        qdot = rng.normal(size=robot.nv)
+        limited = np.flatnonzero(np.isfinite(robot.upper) & (robot.upper < 10.0))
+        past = limited[k % len(limited)]
+        qdot[past] = (robot.upper[past] - q[past]) / 0.01 + 5.0  # lands past the limit
+        if k == 3:
+            qdot[(past + 1) % robot.nv] = np.nan
+        q_next = fused.advance(q, qdot, 0.01, robot.lower, robot.upper)
+        expected = euler_step(q, qdot, 0.01, robot.lower, robot.upper)
+        plain.update(expected)
+        np.testing.assert_array_equal(q_next, expected)
+        assert fused.q is q_next
+        assert q_next[past] == robot.upper[past]
+        assert np.isnan(q_next).sum() == (k == 3)
+        for name in ("segment_start", "segment_end", "tip_position", "joint_jacobian"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(plain, name))
+        np.testing.assert_array_equal(fused.tip_rotation, plain.tip_rotation)
+        kept.append((q_next, fused.segment_start, fused.tip_position))
+    for (qa, sa, ta), (qb, sb, tb) in itertools.pairwise(kept):
+        assert not (np.shares_memory(qa, qb) or np.shares_memory(sa, sb)
+                    or np.shares_memory(ta, tb))
