@@ -792,7 +792,9 @@ def damped_solve(a: np.ndarray, rhs: np.ndarray, epsilon: float, max_damping: fl
     u, s, vt = thin_svd(a)
     inv_s, rank, sigma_min, damping = _damped_values(s, epsilon, max_damping)
     x = np.zeros(n)
-    for k in range(rank):
+    if rank == 0 and not all_finite(rhs):
+        x[:] = np.nan  # J^# = 0, and 0 * NaN (or inf) is NaN, as J^# @ rhs gives it
+    for k in range(rank):  # a NaN or inf in rhs reaches x through every kept factor
         coef = 0.0
         for i in range(m):
             coef += u[i, k] * rhs[i]

@@ -939,4 +939,5 @@ def test_measured_state_codes() -> None:
     moved[6] = np.nextafter(moved[6], 2.0)
     assert measured_state(moved, q) == Q_FINITE
     assert measured_state(q, np.zeros(0)) == Q_FINITE
+    assert measured_state(q, q[:3].copy()) == Q_FINITE  # another length is another posture
     assert both_finite(q, moved)

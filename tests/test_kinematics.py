@@ -346,8 +346,15 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
         assert np.isnan(q_next).sum() == (k == 3)
         for name in ("segment_start", "segment_end", "tip_position", "joint_jacobian"):
             np.testing.assert_array_equal(getattr(fused, name), getattr(plain, name))
+        np.testing.assert_array_equal(fused.tip_jacobian(), plain.tip_jacobian())
         np.testing.assert_array_equal(fused.tip_rotation, plain.tip_rotation)
+        last = robot.model.njoints - 1
+        np.testing.assert_array_equal(fused.data.oMi[last].homogeneous,
+                                      plain.data.oMi[last].homogeneous)
         kept.append((q_next, fused.segment_start, fused.tip_position))
     for (qa, sa, ta), (qb, sb, tb) in itertools.pairwise(kept):
         assert not (np.shares_memory(qa, qb) or np.shares_memory(sa, sb)
                     or np.shares_memory(ta, tb))
+    with pytest.raises(ValueError, match="advance: q, qdot, lower and upper"):
+        fused.advance(np.zeros(robot.nv + 1), np.zeros(robot.nv + 1), 0.01, robot.lower,
+                      robot.upper)

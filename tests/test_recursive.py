@@ -592,10 +592,30 @@ def test_damped_solve_applies_the_damped_inverse(seed: int) -> None:
     assert rank == k - (seed % 3 == 2 and k > 1)
 
 
-def test_damped_solve_of_an_empty_matrix() -> None:
-    from hyperik_pin._kernels import damped_solve
+def test_damped_solve_of_empty_zero_and_large_matrices() -> None:
+    """No rows, no columns, zero rows (rank 0: J^# = 0, so a NaN or inf right-hand side
+    gives NaN, as J^# @ rhs does), and rows past the rotations' limit (LAPACK)."""
+    from hyperik_pin._kernels import TURNED_ROWS, damped_inverse, damped_solve
 
-    x, rank, smin, damp, basis = damped_solve(np.zeros((0, 4)), np.zeros(0), EPSILON,
-                                              MAX_DAMPING)
-    np.testing.assert_array_equal(x, np.zeros(4))
-    assert (rank, smin, damp, basis.shape) == (0, 0.0, 0.0, (0, 4))
+    for shape in ((0, 4), (3, 0)):
+        x, rank, smin, damp, basis = damped_solve(np.zeros(shape), np.ones(shape[0]),
+                                                  EPSILON, MAX_DAMPING)
+        np.testing.assert_array_equal(x, np.zeros(shape[1]))
+        assert (rank, smin, damp, basis.shape) == (0, 0.0, 0.0, (0, shape[1]))
+    zero = np.zeros((2, 5))
+    for rhs, expected in (([1.0, 2.0], 0.0), ([1.0, np.nan], np.nan), ([np.inf, 0.0], np.nan)):
+        x, rank, *_ = damped_solve(zero, np.array(rhs), EPSILON, MAX_DAMPING)
+        np.testing.assert_array_equal(x, np.full(5, expected))
+        with np.errstate(invalid="ignore"):  # 0 * NaN, 0 * inf
+            reference = damped_inverse(zero, EPSILON, MAX_DAMPING)[0] @ np.array(rhs)
+        np.testing.assert_array_equal(x, reference)
+        assert rank == 0
+    rng = np.random.default_rng(9200)
+    m = TURNED_ROWS + 2
+    a = _matrix_with_singular_values(rng, m, m + 10, np.sort(rng.uniform(0.05, 3.0, m))[::-1])
+    rhs = rng.normal(size=m)
+    x, rank, smin, damp, basis = damped_solve(a, rhs, EPSILON, MAX_DAMPING)
+    matrix, rank_i, smin_i, damp_i, basis_i = damped_inverse(a, EPSILON, MAX_DAMPING)
+    np.testing.assert_allclose(x, matrix @ rhs, rtol=0, atol=1e-12 * np.abs(x).max())
+    assert (rank, smin, damp) == (rank_i, smin_i, damp_i) and rank == m
+    np.testing.assert_array_equal(basis, basis_i)

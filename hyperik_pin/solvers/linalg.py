@@ -58,9 +58,10 @@ class DampedInverse:
 
 
 def damped_pinv(a: FloatArray, epsilon: float = 0.02, max_damping: float = 0.02) -> DampedInverse:
-    """Damped pseudo-inverse of ``a`` (m, n); see the module docstring. The recursive
-    solvers compute the same inverse inside their compiled solve
-    (:func:`hyperik_pin._kernels.damped_inverse`); this is that kernel, for Python callers."""
+    """Damped pseudo-inverse of ``a`` (m, n); see the module docstring. This is
+    :func:`hyperik_pin._kernels.damped_inverse`, for Python callers; the recursive solvers'
+    compiled solve applies the same inverse to each level's right-hand side through its
+    factors, without forming it (:func:`hyperik_pin._kernels.damped_solve`)."""
     matrix, rank, sigma_min, damping, basis = damped_inverse(
         np.ascontiguousarray(a, dtype=np.float64), float(epsilon), float(max_damping))
     return DampedInverse(matrix, int(rank), float(sigma_min), float(damping), basis)
