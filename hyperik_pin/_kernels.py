@@ -282,8 +282,11 @@ def both_finite(x: np.ndarray, y: np.ndarray) -> bool:
 @njit(cache=True, inline="always")
 def _euler_into(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
                 upper: np.ndarray, out: np.ndarray) -> None:
-    """:func:`euler_step` into ``out`` (n,)."""
-    for i in range(q.shape[0]):
+    """:func:`euler_step` into ``out`` (n,); every array of one length, else ValueError."""
+    n = q.shape[0]
+    if not qdot.shape[0] == lower.shape[0] == upper.shape[0] == out.shape[0] == n:
+        raise ValueError("euler step: q, qdot, lower, upper and the output must have one length")
+    for i in range(n):
         x = q[i] + qdot[i] * dt
         if not x >= lower[i]:  # np.maximum: NaN wins
             x = lower[i] if not math.isnan(x) else x

@@ -256,11 +256,8 @@ class Kinematics:
     def advance(self, q: FloatArray, qdot: FloatArray, dt: float, lower: FloatArray,
                 upper: FloatArray) -> FloatArray:
         """:meth:`update` at the Euler step ``euler_step(q, qdot, dt, lower, upper)``
-        (float64 (n,) arrays; ``Controller.integrate``'s step), which it returns: one
-        compiled call for a planar chain."""
-        if not q.shape == qdot.shape == lower.shape == upper.shape == (self.robot.nv,):
-            raise ValueError(f"advance: q, qdot, lower and upper must be ({self.robot.nv},), "
-                             f"got {q.shape}, {qdot.shape}, {lower.shape}, {upper.shape}")
+        (float64 (n,) arrays, else ValueError; ``Controller.integrate``'s step), which it
+        returns: one compiled call for a planar chain."""
         if self._planar is not None and self._planar.tip_joint >= 0:
             self._tip_jacobian = None
             (self.q, self.segment_start, self.segment_end,

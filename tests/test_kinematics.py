@@ -355,6 +355,8 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
     for (qa, sa, ta), (qb, sb, tb) in itertools.pairwise(kept):
         assert not (np.shares_memory(qa, qb) or np.shares_memory(sa, sb)
                     or np.shares_memory(ta, tb))
-    with pytest.raises(ValueError, match="advance: q, qdot, lower and upper"):
-        fused.advance(np.zeros(robot.nv + 1), np.zeros(robot.nv + 1), 0.01, robot.lower,
-                      robot.upper)
+    for longer in ("q", "qdot"):  # the planar kernel writes a block of nv entries
+        arrays = {"q": np.zeros(robot.nv), "qdot": np.zeros(robot.nv)}
+        arrays[longer] = np.zeros(robot.nv + 1)
+        with pytest.raises(ValueError, match="must have one length"):
+            fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
