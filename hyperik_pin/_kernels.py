@@ -883,7 +883,7 @@ def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray,
     for e in range(count):
         for c in range(n):
             weighted[e, c] = kept[e] * basis[e, c]
-    return _at_b(weighted, _times_diagonal(basis, proj) if diagonal else _mm(basis, proj))
+    return _at_b(weighted, _times_projector(basis, proj, diagonal))
 
 
 @njit(cache=True)
@@ -897,9 +897,12 @@ def _minus(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _times_diagonal(a: np.ndarray, proj: np.ndarray) -> np.ndarray:
-    """``a @ proj`` for a diagonal ``proj`` (n, n): a's columns scaled, m n products
-    where the dense product takes m n²."""
+def _times_projector(a: np.ndarray, proj: np.ndarray, diagonal: bool) -> np.ndarray:
+    """``a @ proj`` (m, n); for a ``diagonal`` ``proj`` (the joint bounds' own,
+    :func:`solve_stack`) a's columns scaled, m n products where the dense product takes
+    m n²."""
+    if not diagonal:
+        return _mm(a, proj)
     out = np.empty(a.shape)
     for i in range(a.shape[0]):
         for c in range(a.shape[1]):
@@ -915,7 +918,7 @@ def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
     the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``).
     ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
     if exact:
-        ap = _times_diagonal(a, proj) if diagonal else _mm(a, proj)
+        ap = _times_projector(a, proj, diagonal)
         rate = _mv(a, qdot)
         gap = np.empty(b.shape[0])
         for i in range(b.shape[0]):
@@ -947,8 +950,7 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
             rows, on = _unweighted_rows(inverted, weights)
             removed = _shared_projector(rows, share[on], proj, diagonal)
         else:
-            removed = _at_b(basis, _times_diagonal(basis, proj) if diagonal
-                            else _mm(basis, proj))
+            removed = _at_b(basis, _times_projector(basis, proj, diagonal))
         return _minus(proj, removed)
     if partial:  # N (I - W), W the weighted projector of the rows on their own
         identity = np.eye(n)
