@@ -1201,6 +1201,19 @@ def _cap(q: float, limit: float, dt: float, toward: float) -> float:
     return cap
 
 
+@njit(cache=True, inline="always")
+def _raised_cosine(s: float) -> float:
+    """``0.5 (1 + cos(π s))`` of an s clamped to [0, 1], eq. 3.12: 1 at 0 and 0 at 1
+    without calling the cosine, the same bits (cos 0 = 1 and cos π = -1 in floating point;
+    most joints and obstacles are beyond their band, and a cosine costs about 20 ns); a
+    NaN stays NaN."""
+    if s == 0.0:
+        return 1.0
+    if s == 1.0:
+        return 0.0
+    return 0.5 * (1.0 + math.cos(math.pi * s))
+
+
 @njit(cache=True)
 def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
                  middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
@@ -1225,8 +1238,8 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
             d_up, d_lo = upper_limit[i] - q[i], q[i] - lower_limit[i]
             if smooth:  # eq. 3.12 with d_m = 0, d_i = band
                 width = max(band[i], 1e-12)
-                h_up = 0.5 * (1.0 + math.cos(math.pi * min(max(d_up / width, 0.0), 1.0)))
-                h_lo = 0.5 * (1.0 + math.cos(math.pi * min(max(d_lo / width, 0.0), 1.0)))
+                h_up = _raised_cosine(min(max(d_up / width, 0.0), 1.0))
+                h_lo = _raised_cosine(min(max(d_lo / width, 0.0), 1.0))
             else:  # eq. 3.4
                 h_up = 1.0 if d_up < band[i] else 0.0
                 h_lo = 1.0 if d_lo < band[i] else 0.0
@@ -1328,11 +1341,11 @@ def _reduced_row(out: np.ndarray, point: np.ndarray, direction: np.ndarray, link
     px, py, pz = point[0], point[1], point[2]
     dx, dy, dz = direction[0], direction[1], direction[2]
     cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx  # p x d
-    for j in range(joint_jacobian.shape[1]):
-        if support[link, j]:
-            out[j] = (dx * joint_jacobian[0, j] + dy * joint_jacobian[1, j]
-                      + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
-                      + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
+    for j in range(joint_jacobian.shape[1]):  # a select, not a branch: the loop vectorises
+        row = (dx * joint_jacobian[0, j] + dy * joint_jacobian[1, j]
+               + dz * joint_jacobian[2, j] + cx * joint_jacobian[3, j]
+               + cy * joint_jacobian[4, j] + cz * joint_jacobian[5, j])
+        out[j] = row if support[link, j] else 0.0
 
 
 @njit(cache=True, inline="always")
@@ -1414,7 +1427,7 @@ def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.nda
     for k in range(n_obs):  # eq. 3.12, as activation.cosine_activation
         width = max(influence[k] - critical[k], 1e-12)
         s = min(max((clearance[k] - critical[k]) / width, 0.0), 1.0)
-        alpha[k] = 0.5 * (1.0 + math.cos(math.pi * s))
+        alpha[k] = _raised_cosine(s)
         active += escape and clearance[k] < influence[k]
     k_pose = axes.shape[0]
     rows = active + k_pose

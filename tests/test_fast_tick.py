@@ -462,6 +462,22 @@ def test_compiled_joint_bounds_equal_the_numpy_bounds(activation: str, seed: int
     assert np.all(q[limited] + got.lower[limited] * dt >= lower[limited] - 1e-12)
 
 
+def test_raised_cosine_skips_the_cosine_with_the_same_bits() -> None:
+    """The activations' 0.5 (1 + cos(pi s)) of the compiled bounds and rows: 1 at s = 0
+    (and -0), 0 at s = 1, the formula's own bits everywhere between, NaN for NaN."""
+    import math
+
+    from hyperik_pin._kernels import _raised_cosine
+
+    values = np.concatenate([[0.0, -0.0, 1.0, 5e-324, 1e-300, 0.5, np.nextafter(1.0, 0.0)],
+                             np.random.default_rng(7).random(1000)])
+    for s in values:
+        assert _raised_cosine.py_func(s) == 0.5 * (1.0 + math.cos(math.pi * s))
+        assert _raised_cosine(s) == 0.5 * (1.0 + math.cos(math.pi * s))
+    assert _raised_cosine(0.0) == 1.0 and _raised_cosine(1.0) == 0.0
+    assert math.isnan(_raised_cosine(math.nan))
+
+
 def _controller_at_random_state(make_random_snake, random_q, rng: np.random.Generator):
     """An ``exact`` controller of a random 8-joint planar snake among six spheres and a
     floor, its kinematics and distances at a random q: (controller, kinematics, state)."""
