@@ -17,7 +17,9 @@ ticks; the figures are the median and the 99th percentile of ``time.perf_counter
 each tick [µs]. The ratio is ours / pink (medians). The configurations of one joint count,
 pink's included, run in turn in ``--rounds`` slices of their ticks, so that a slow spell of
 the shared host falls on all of them and the ratios (ours / pink, 100 obstacles / 20)
-compare like with like. Progress goes to stderr.
+compare like with like; each slice starts with one tick that is not timed (the first
+after another runner's slice runs on cold caches, :meth:`Runner.run`). Progress goes to
+stderr.
 
 Examples::
 
@@ -220,7 +222,15 @@ class Runner:
         raise NotImplementedError
 
     def run(self, ticks: int, timed: bool = True) -> None:
+        """``ticks`` ticks, recorded if ``timed``. A timed slice starts with one more tick,
+        not recorded: the first tick after the collection here and the other runners'
+        slices runs on cold caches (about 300 µs for our 13-joint tick of 30 µs, 420 for
+        pink's of 70, measured), and at one in 60 ticks (the defaults) it would be the p99,
+        which would then time the switch between runners, not a control loop's tick."""
         gc.collect()
+        if timed:
+            self.tick()
+            self.k += 1
         for _ in range(ticks):
             elapsed, error, clearance = self.tick()
             self.k += 1
