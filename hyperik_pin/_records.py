@@ -50,12 +50,13 @@ class ArrayBlocks:
         self._next = self.count
         self._blocks: tuple[Any, ...] = ()
 
-    def take(self) -> tuple[Any, ...]:
-        """One array of each shape, none of them handed out before."""
+    def take(self) -> list[Any]:
+        """One array of each shape, none of them handed out before (a list: the callers
+        unpack it, and a tuple of it would cost a tenth of the take)."""
         if self._next == self.count:
             empty, c = np.empty, self.count
             self._blocks = tuple(empty((c, *shape), dtype) for shape, dtype in self.shapes)
             self._next = 0
         i = self._next
         self._next = i + 1
-        return tuple([block[i] for block in self._blocks])
+        return [block[i] for block in self._blocks]

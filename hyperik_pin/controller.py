@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ from ._records import ArrayBlocks, record
 from .exceptions import ConfigError, SolverError, StartStateError, TargetError
 from .kinematics import Kinematics
 from .model import RobotModel
-from .obstacles import DistanceEngine, Obstacle, ObstacleState
+from .obstacles import DistanceEngine, Obstacle, ObstacleState, PairDistances
 from .solvers import Solution, get_solver
 from .solvers.hqp import HierarchicalQPSolver
 from .solvers.recursive import ExactSolver, RecursiveSolver, SuccessiveSolver
@@ -181,6 +180,8 @@ class _FixedInputs(NamedTuple):
 #: ``Controller._near`` when the last solve's near pairs are in the workspace.
 _NEAR_IN_WORKSPACE = NearPairs(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                np.zeros(0), np.zeros((0, 0)))
+#: The level names of the compiled recursive tick below the joint limits.
+_LEVEL_NAMES = ("obstacles", "pose")
 #: The landed posture :func:`hyperik_pin._kernels.measured_state` compares with when the
 #: last tick left none.
 _NO_LANDING = np.zeros(0)
@@ -436,22 +437,16 @@ class Controller:
                         ) -> tuple[Solution, FloatArray, FloatArray, ObstacleState, FloatArray,
                                    FloatArray, FloatArray, bool | None, bool | None,
                                    float | None]:
-        """:meth:`build_problem` + solve with the rows of one compiled call
+        """:meth:`build_problem` + solve of ``hqp`` with the rows of one compiled call
         (:attr:`compiled_rows`): (solution, lower, upper, distances, target position,
         joint activations, obstacle activations, then what the call found if it did, else
         None: the first-order check of :meth:`_clearance_infeasible` on the solution,
-        whether qdot is finite, the tip error [m]).
-        ``exact`` and ``successive`` also solve in that call
-        (:func:`hyperik_pin._kernels.recursive_tick`)."""
+        whether qdot is finite, the tip error [m]). ``exact`` and ``successive`` take
+        :meth:`_recursive_step`."""
         kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
-        task, s = self.obstacle_task, self.settings
-        # the task's influence distances, as they are now; the engine's own array when they
-        # agree, so that PairDistances.within takes its near list without comparing
-        influence, engine = task.influence_distance, self.distances.influence
-        obs, links = pairs.within(engine if influence.shape == engine.shape
-                                  and same_values(influence, engine) else influence)
+        obs, links = self._near_list(pairs)
         # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
         limits: tuple[Any, ...] = (kin.q, *fixed.limits)
         near: tuple[Any, ...] = (
@@ -462,27 +457,6 @@ class Controller:
                                 target_vel, fixed.pose_gain)
         names = ("obstacles", "pose")
         start = time.perf_counter()
-        if not self.uses_inequalities:
-            solver = cast(RecursiveSolver, self.solver)
-            # fresh arrays for what the tick hands out, the workspace for the rest
-            qdot, bounds, alpha, saturated = self._outputs.take()
-            work = self._workspace(obs.size)
-            # (mypy does not count the arguments of the groups' unpacking)
-            recursive_tick(  # type: ignore[call-arg]
-                *limits, *near, bool(s.obstacle_guard), *tip, solver.variant == "exact",
-                solver.weighted, solver.epsilon, solver.max_damping,
-                solver.max_saturation_passes, solver.max_inequality_passes,
-                solver.inequality_tolerance, solver.infeasible_tolerance, qdot, bounds, alpha,
-                saturated, work.near_clear, work.near_j, work.figures, work.levels, work.counts,
-                work.error)
-            self._near = _NEAR_IN_WORKSPACE if obs.size else None
-            self._near_of = (obs, links)
-            counts = work.counts
-            solution = solver.solution(qdot, work.figures, work.levels, saturated, counts,
-                                       names, start)
-            closing, finite = counts.tolist()[3:]
-            return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha,
-                    bool(closing), bool(finite), work.error.item())
         qp = cast(HierarchicalQPSolver, self.solver)
         if qp.compiled and qp.use_active_set:
             qdot, bounds, alpha, saturated = self._outputs.take()
@@ -515,6 +489,69 @@ class Controller:
         return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None, None,
                 None)
 
+    def _near_list(self, pairs: PairDistances) -> tuple[np.ndarray, np.ndarray]:
+        """The near pairs (obstacle, link) of the obstacle task's influence distances as they
+        are now: the engine's list when they are the engine's values (then
+        :meth:`PairDistances.within` takes it without comparing)."""
+        influence, engine = self.obstacle_task.influence_distance, self.distances.influence
+        return pairs.within(engine if influence.shape == engine.shape
+                            and same_values(influence, engine) else influence)
+
+    def _recursive_step(self, q: FloatArray, t: float, fixed: _FixedInputs,
+                        start: float) -> tuple[FloatArray, TickReport]:
+        """:meth:`step` of ``exact`` and ``successive`` with the compiled rows: the
+        measurement, the solve in one compiled call
+        (:func:`hyperik_pin._kernels.recursive_tick`: the joint bounds, the rows, the
+        solve, the first-order check and the tip error), the step check's landing, and the
+        report. The same results as :meth:`build_problem` and ``solver.solve`` (tested),
+        in one method: each call between the compiled ones costs a control tick of 30 µs
+        about a percent."""
+        kin, s = self.kinematics, self.settings
+        q = np.asarray(q, dtype=float)
+        state, target_pos, target_vel = self._measure(q, t)
+        pairs = state.pairs
+        obs, links = self._near_list(pairs)
+        solver = cast(RecursiveSolver, self.solver)
+        # fresh arrays for what the tick hands out, the workspace for the rest
+        qdot, bounds, alpha, saturated = self._outputs.take()
+        work = self._workspace(obs.size)
+        solve_start = time.perf_counter()
+        # (mypy does not count the arguments of the groups' unpacking)
+        recursive_tick(  # type: ignore[call-arg]
+            kin.q, *fixed.limits, obs, links, pairs.point_index, pairs.pair_link_points,
+            pairs.pair_normals, pairs.clearance, state.clearance, state.critical_link,
+            state.link_point, state.normal, kin.joint_jacobian, *fixed.obstacles,
+            bool(s.obstacle_guard), kin.tip_support, fixed.axes, kin.tip_position, target_pos,
+            target_vel, fixed.pose_gain, solver.variant == "exact", solver.weighted,
+            solver.epsilon, solver.max_damping, solver.max_saturation_passes,
+            solver.max_inequality_passes, solver.inequality_tolerance,
+            solver.infeasible_tolerance, qdot, bounds, alpha, saturated, work.near_clear,
+            work.near_j, work.figures, work.levels, work.counts, work.error)
+        self._near = _NEAR_IN_WORKSPACE if obs.size else None
+        self._near_of = (obs, links)
+        counts = work.counts.tolist()
+        solution = solver.solution(qdot, work.figures, work.levels, saturated, counts,
+                                   _LEVEL_NAMES, solve_start)
+        statuses = solution.level_statuses()
+        closing, finite = counts[3:]
+        checked: bool | None = bool(closing)
+        if not finite:
+            qdot, statuses, checked = self._hold_still(qdot, statuses, t)
+        self.last_state = state
+        tip = kin.tip_position  # the landing below replaces it
+        err = work.error.item()
+        scale, landed_clear = 1.0, True
+        if self.obstacles and s.step_check:
+            # qdot is the tick's own (n,) float64 array (or zeros)
+            landing = self._landing(q, qdot, pairs.clearance, self._guard_floor)
+            if landing[2]:  # a pair lands below its floor: scale the step
+                qdot, scale, landed_clear = self._check_step(q, qdot, state, bounds[0],
+                                                             bounds[1], landing)
+            else:
+                self._landed = landing[:2]
+        return self._finish(t, start, qdot, solution, statuses, checked, scale, landed_clear,
+                            state, tip, target_pos, err, bounds[2], alpha)
+
     def _workspace(self, pairs: int) -> _Workspace:
         """The compiled tick's workspace, with room for ``pairs`` near pairs."""
         work = self._work
@@ -541,10 +578,15 @@ class Controller:
         tasks, the settings or the solver (the tasks and settings are frozen dataclasses:
         all is formed again when one of them, the solver or the method is replaced)."""
         fixed = self._fixed
+        if fixed is not None:  # the key compared in place (a tuple and map cost twice that)
+            key = fixed.key
+            if (key[0] is self.joint_task and key[1] is self.obstacle_task
+                    and key[2] is self.obstacle_guard_task and key[3] is self.pose_task
+                    and key[4] is self.settings and key[5] is self.solver
+                    and key[6] is self.method and key[7] is self.use_compiled_rows):
+                return fixed
         key = (self.joint_task, self.obstacle_task, self.obstacle_guard_task, self.pose_task,
                self.settings, self.solver, self.method, self.use_compiled_rows)
-        if fixed is not None and all(map(operator.is_, key, fixed.key)):
-            return fixed
         joints, task, pose = self.joint_task, self.obstacle_task, self.pose_task
         compiled = self.compiled_rows
         limits: tuple[Any, ...] = ()
@@ -566,6 +608,8 @@ class Controller:
         start = time.perf_counter()
         checked: bool | None = None  # the first-order check, if the solve made it
         fixed = self._fixed_inputs()
+        if fixed.compiled and not self.uses_inequalities:
+            return self._recursive_step(q, t, fixed, start)
         finite: bool | None = None  # qdot is finite, and the tip error, if the solve said
         err: float | None = None
         if fixed.compiled:
@@ -579,11 +623,7 @@ class Controller:
         qdot = solution.qdot
         statuses: dict[str, str] = solution.level_statuses()
         if not (all_finite(qdot) if finite is None else finite):
-            # Never hand a non-finite command to a robot: hold still, and say so.
-            logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
-            qdot = np.zeros_like(qdot)
-            statuses = {name: "failed" for name in statuses}
-            checked = None
+            qdot, statuses, checked = self._hold_still(qdot, statuses, t)
         self.last_state = state
         # Kinematics.update replaces its tip position, and every tick has its own state:
         # the report takes them as they are
@@ -594,6 +634,25 @@ class Controller:
         if self.obstacles and self.settings.step_check:
             qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
                                                          state, lower, upper)
+        return self._finish(t, start, qdot, solution, statuses, checked, scale, landed_clear,
+                            state, tip, target_pos, err, h, alpha)
+
+    def _hold_still(self, qdot: FloatArray, statuses: dict[str, str], t: float
+                    ) -> tuple[FloatArray, dict[str, str], None]:
+        """A solve gave a non-finite qdot: never hand it to a robot. Hold still, and say so:
+        (zero qdot, every level ``failed``, no first-order check)."""
+        logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
+        return np.zeros_like(qdot), {name: "failed" for name in statuses}, None
+
+    def _finish(self, t: float, start: float, qdot: FloatArray, solution: Solution,
+                statuses: dict[str, str], checked: bool | None, scale: float,
+                landed_clear: bool, state: ObstacleState, tip: FloatArray,
+                target_pos: FloatArray, err: float, h: FloatArray, alpha: FloatArray
+                ) -> tuple[FloatArray, TickReport]:
+        """The tick's qdot and report after the step check: the obstacle level's status
+        (``infeasible`` when a pair lands below its floor or, with no scaling, the
+        first-order check ``checked`` fails; None: :meth:`_clearance_infeasible`), the
+        levels below it ``degraded`` by a scaled step."""
         infeasible = not landed_clear or (
             checked if checked is not None and scale == 1.0
             else self._clearance_infeasible(self._predicted(), qdot))
@@ -617,11 +676,16 @@ class Controller:
         """Kinematics and distances where ``qdot`` takes ``q`` (both (n,) float64) in one
         tick, and whether a pair lands below ``min(now, guard)``
         (:meth:`DistanceEngine.landing`)."""
-        robot, kin = self.robot, self.kinematics
         qdot = np.asarray(qdot, dtype=np.float64)
         if qdot.shape != q.shape:
             raise SolverError(f"{self.method}: qdot must be {q.shape[0]} velocities, got shape "
                               f"{qdot.shape}")
+        return self._landing(q, qdot, now, guard)
+
+    def _landing(self, q: FloatArray, qdot: FloatArray, now: FloatArray | None,
+                 guard: FloatArray | None) -> tuple[FloatArray, ObstacleState, bool]:
+        """:meth:`_land` of a qdot already checked (float64, of q's shape)."""
+        robot, kin = self.robot, self.kinematics
         # the Euler step of integrate, with the kinematics in one compiled call unless a
         # subclass has its own step
         if self._plain_integrate:
@@ -635,7 +699,9 @@ class Controller:
         return q_next, state, below
 
     def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
-                    lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, float, bool]:
+                    lower: FloatArray, upper: FloatArray,
+                    landing: tuple[FloatArray, ObstacleState, bool] | None = None
+                    ) -> tuple[FloatArray, float, bool]:
         """The step check (``ControllerSettings.step_check``): (qdot, scale, landed clear).
 
         A pair may not land below ``min(its clearance now, d_m / 2)``. ``qdot`` is scaled
@@ -643,9 +709,10 @@ class Controller:
         outside a limit), which always keeps the clearance of static obstacles. The scale
         is found by bisection on the pairs that failed, with forward kinematics only, and
         the landing is then checked on every pair. Methods that do not handle obstacles
-        are only checked.
+        are only checked. ``landing``: :meth:`_land` of ``qdot`` with the floors, if taken.
         """
-        q_next, landed, below = self._land(q, qdot, state.pairs.clearance, self._guard_floor)
+        q_next, landed, below = (self._land(q, qdot, state.pairs.clearance, self._guard_floor)
+                                 if landing is None else landing)
         if not below:
             self._landed = (q_next, landed)
             return qdot, 1.0, True

@@ -426,6 +426,10 @@ class DistanceEngine:
         self._narrow = ~shell & ~self._closed
         self._any_narrow = bool(self._narrow.any())
         self._any_excluded = bool(self.excluded.any())
+        # the shapes landing() checks its inputs against, once per call
+        self._guard_shape = (len(obstacles),)
+        self._table_shape = (len(obstacles), n_links)
+        self._segment_shape = (n_links, 3)
         self._state_arrays: ArrayBlocks | None = None
         #: Pairs with points the sphere kernel's arrays have room for (grown when a state
         #: needs more): the near pairs and each sphere's nearest, a few per sphere.
@@ -638,12 +642,12 @@ class DistanceEngine:
         """:meth:`state`, and whether any pair lands below ``min(now, guard) - 1e-12``
         (``now`` (O, L) the clearances before the step, ``guard`` (O,) [m]; empty
         ``guard``: not tested, False): the step check's landing, in the same call."""
-        n_links = self.link_radius.shape[0]
-        if guard.shape[0] and (guard.shape != (len(self.obstacles),)
-                               or now.shape != (len(self.obstacles), n_links)):
+        if guard.shape[0] and (guard.shape != self._guard_shape
+                               or now.shape != self._table_shape):
             raise ValueError(f"landing: now {now.shape} and guard {guard.shape} must be "
-                             f"({len(self.obstacles)}, {n_links}) and ({len(self.obstacles)},)")
-        if not (self._all_spheres and n_links and starts.shape == ends.shape == (n_links, 3)):
+                             f"{self._table_shape} and {self._guard_shape}")
+        if not (self._all_spheres and self._segment_shape[0]
+                and starts.shape == ends.shape == self._segment_shape):
             state = ObstacleState.from_pairs(self.compute(starts, ends))
             return state, bool(guard.shape[0]) and any_below_floor(state.pairs.clearance, now,
                                                                    guard)
@@ -658,7 +662,7 @@ class DistanceEngine:
             if m <= normals.shape[0]:
                 break
             # more pairs with points than there was room for: make room, and again
-            self._pair_room = min(self._round_centers.shape[0] * n_links,
+            self._pair_room = min(self._round_centers.shape[0] * self._segment_shape[0],
                                   max(2 * self._pair_room, m))
             self._state_arrays = None
         pairs = record(PairDistances, {
@@ -670,7 +674,7 @@ class DistanceEngine:
             "clearance": best, "critical_link": link, "link_point": link_point,
             "obstacle_point": obstacle_point, "normal": normal, "pairs": pairs}), below
 
-    def _state_take(self) -> tuple[Any, ...]:
+    def _state_take(self) -> list[Any]:
         """Fresh arrays for one state of :func:`hyperik_pin._kernels.sphere_state`, with
         room for :attr:`_pair_room` pairs with points (most pairs of a large world are
         far and have none: room for all S·L of them would be mostly unused, and every

@@ -141,19 +141,19 @@ class RecursiveSolver(Solver):
             self.variant == "exact", self.weighted, self.epsilon, self.max_damping,
             self.max_saturation_passes, self.max_inequality_passes, self.inequality_tolerance,
             self.infeasible_tolerance)
-        return self.solution(qdot, figures, levels, saturated, counts, names, start)
+        return self.solution(qdot, figures, levels, saturated, counts.tolist(), names, start)
 
     def solution(self, qdot: np.ndarray, figures: np.ndarray, levels: np.ndarray,
-                 saturated: np.ndarray, counts: np.ndarray, names: tuple[str, ...],
+                 saturated: np.ndarray, counts: list[int], names: tuple[str, ...],
                  start: float) -> Solution:
         """The :class:`Solution` of a compiled solve (the joint-limit level's time is the
-        whole call's, from ``start``; the others' 0): ``figures`` (K, 3), ``levels``
-        (K, 4) and ``counts`` (saturation passes, joints at a bound, finite bounds, ...) as
-        :func:`hyperik_pin._kernels.solve_recursive_figures` gives them."""
+        whole call's, from ``start``; the others' 0): ``figures`` (K, 3) and ``levels``
+        (K, 4) as :func:`hyperik_pin._kernels.solve_recursive_figures` gives them, and its
+        ``counts`` as a list (saturation passes, joints at a bound, finite bounds, ...)."""
         elapsed = time.perf_counter() - start
         return record(CompiledSolution, {
             "qdot": qdot, "saturated": saturated, "_names": names,
-            "_figures": (figures.tolist(), levels.tolist(), counts.tolist()[:3], elapsed)})
+            "_figures": (figures.tolist(), levels.tolist(), counts[:3], elapsed)})
 
 
 class CompiledSolution(Solution):
@@ -176,8 +176,9 @@ class CompiledSolution(Solution):
     def level_statuses(self) -> dict[str, str]:
         """Each level's status, by name (from the figures: no report is formed)."""
         statuses: dict[str, str] = {"joint_limits": "ok"}
-        for name, level in zip(self.__dict__["_names"], self.__dict__["_figures"][1],
-                               strict=True):
+        # one name per level of the figures (solution() is given both; zip without strict:
+        # its check costs a fifth of this method, every tick)
+        for name, level in zip(self.__dict__["_names"], self.__dict__["_figures"][1]):  # noqa: B905
             statuses[name] = _STATUSES[level[3]]
         return statuses
 
