@@ -709,6 +709,34 @@ def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, ran
     assert near > 0  # obstacles were within d_i: their rows were formed
 
 
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_a_non_finite_solve_holds_still_on_both_paths(make_random_snake, random_q,
+                                                      caplog: pytest.LogCaptureFixture,
+                                                      method: str) -> None:
+    """A finite target so far away that the tip row's target overflows (K (x_d - x) =
+    inf): the compiled tick and build_problem's hand out zero qdot, every level
+    ``failed``, with a warning, and the step check lands the zero step (the next tick
+    starts from the landing)."""
+    rng = np.random.default_rng(96_500)
+    robot = make_random_snake(rng, "xz", joints=8)
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 4, True, False)
+    far = np.array([1e308, 0.0, 1e308])
+    for compiled in (True, False):
+        controller = hk.Controller(robot, obstacles, lambda t: (far, np.zeros(3)), method)
+        controller.use_compiled_rows = compiled
+        assert controller.compiled_rows is compiled
+        caplog.clear()
+        with np.errstate(over="ignore", invalid="ignore"):  # build_problem's rows overflow
+            qdot, report = controller.step(q0, 0.0)
+        assert np.array_equal(qdot, np.zeros(robot.nv))
+        assert set(report.level_status.values()) == {"failed"}
+        assert report.step_scale == 1.0 and not report.clearance_infeasible
+        assert "non-finite qdot; holding still" in caplog.text
+        assert controller._landed is not None  # the zero step's landing, for the next tick
+        np.testing.assert_array_equal(controller._landed[0], q0)
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, random_q,
                                                              monkeypatch: pytest.MonkeyPatch,
