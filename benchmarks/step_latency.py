@@ -226,11 +226,15 @@ class Runner:
         not recorded: the first tick after the collection here and the other runners'
         slices runs on cold caches (about 300 µs for our 13-joint tick of 30 µs, 420 for
         pink's of 70, measured), and at one in 60 ticks (the defaults) it would be the p99,
-        which would then time the switch between runners, not a control loop's tick."""
+        which would then time the switch between runners, not a control loop's tick. Its
+        tip error and clearance are recorded (the run's sanity figures cover every tick of
+        its slices)."""
         gc.collect()
         if timed:
-            self.tick()
+            _, error, clearance = self.tick()
             self.k += 1
+            self.errors.append(error)
+            self.clearances.append(clearance)
         for _ in range(ticks):
             elapsed, error, clearance = self.tick()
             self.k += 1

@@ -18,8 +18,9 @@ def _step_latency():  # type: ignore[no-untyped-def]
 
 
 def test_latency_slices_do_not_time_their_first_tick() -> None:
-    """A timed slice runs one tick more than it records, the first (cold after the other
-    runners' slices); untimed runs record nothing; the tick count runs on through all."""
+    """A timed slice runs one tick more than it times, the first (cold after the other
+    runners' slices), whose tip error and clearance it still records; untimed runs record
+    nothing; the tick count runs on through all."""
     step_latency = _step_latency()
 
     class Counting(step_latency.Runner):
@@ -32,7 +33,8 @@ def test_latency_slices_do_not_time_their_first_tick() -> None:
     runner.run(4)
     assert runner.k == 8
     assert runner.samples == [4.0, 5.0, 6.0, 7.0]
-    assert runner.errors == pytest.approx([0.4, 0.5, 0.6, 0.7])
+    assert runner.errors == pytest.approx([0.3, 0.4, 0.5, 0.6, 0.7])
+    assert runner.clearances == [1.0] * 5
     step_latency.interleave([runner], ticks=5, warmup=2, rounds=2)
     assert runner.k == 8 + 2 + (1 + 3) + (1 + 2)  # the warm-up, then each slice's first
     assert runner.samples[4:] == [11.0, 12.0, 13.0, 15.0, 16.0]

@@ -735,6 +735,19 @@ def test_a_non_finite_solve_holds_still_on_both_paths(make_random_snake, random_
         assert "non-finite qdot; holding still" in caplog.text
         assert controller._landed is not None  # the zero step's landing, for the next tick
         np.testing.assert_array_equal(controller._landed[0], q0)
+    # a start inside a sphere: holding still there keeps the obstacle level infeasible
+    # (the first-order check of the zero step, not the solve's check of its NaN qdot)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    inside = Obstacle("inside", "repulsive_sphere", kin.segment_end[3], 0.05, 0.1, radius=0.05)
+    for compiled in (True, False):
+        controller = hk.Controller(robot, (inside,), lambda t: (far, np.zeros(3)), method)
+        controller.use_compiled_rows = compiled
+        controller.check_start(q0, allow_penetration=True)
+        with np.errstate(over="ignore", invalid="ignore"):
+            qdot, report = controller.step(q0, 0.0)
+        assert np.array_equal(qdot, np.zeros(robot.nv)) and report.clearance[0] < 0
+        assert report.clearance_infeasible and report.level_status["obstacles"] == "infeasible"
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -841,10 +854,72 @@ def test_a_solver_subclass_is_called(make_random_snake, random_q) -> None:
 
         controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)),
                                    method)
+        controller.step(q, 0.0)  # a compiled tick first: its fixed inputs are kept
+        assert calls.count(method) == 0, method
         controller.solver = Counting()
         assert not controller.compiled_rows
         controller.step(q, 0.0)
         assert calls.count(method) == 1, method
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_switching_the_compiled_rows_off_after_a_tick(make_random_snake, random_q,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      method: str) -> None:
+    """``use_compiled_rows`` set to False after compiled ticks: the next tick takes
+    build_problem (the kept fixed inputs are formed again), and True again the compiled
+    call."""
+    rng = np.random.default_rng(99_150)
+    robot = make_random_snake(rng, "xz", joints=6)
+    q = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q, 2, True)
+    built: list[float] = []
+    plain = hk.Controller.build_problem
+    monkeypatch.setattr(hk.Controller, "build_problem",
+                        lambda self, q, t: (built.append(t), plain(self, q, t))[1])
+    controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), method)
+    for k, compiled in enumerate((True, True, False, False, True)):
+        controller.use_compiled_rows = compiled
+        controller.step(q, 0.01 * k)
+        assert (0.01 * k in built) is not compiled, (k, compiled)
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_step_check_off_lands_nothing(make_random_snake, random_q, method: str) -> None:
+    """With ``step_check`` off the compiled tick takes no landing (no scaled step, nothing
+    left for the next tick) and gives build_problem's qdot, over a closed loop that closes
+    in on the spheres (a step the check would scale: the same world with it on does)."""
+    rng = np.random.default_rng(99_170)
+    robot = make_random_snake(rng, "xz", joints=8)
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 5, True, False)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    start = kin.tip_position.copy()
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:  # fast, to be scaled
+        return start + np.array([3.0 * t, 0.0, -3.0 * t]), np.array([3.0, 0.0, -3.0])
+
+    scaled = {}
+    for check in (True, False):
+        settings = hk.ControllerSettings(step_check=check, dt=0.05, max_joint_velocity=6.0)
+        runs = []
+        for compiled in (True, False):
+            controller = hk.Controller(robot, obstacles, target, method, settings)
+            controller.use_compiled_rows = compiled
+            q, qdots, scales = q0.copy(), [], []
+            for k in range(30):
+                qdot, report = controller.step(q, 0.05 * k)
+                if not check:
+                    assert controller._landed is None and report.step_scale == 1.0
+                qdots.append(qdot)
+                scales.append(report.step_scale)
+                q = controller.integrate(q, qdot)
+            runs.append(qdots)
+            scaled[check] = min(scales)
+        for a, b in zip(*runs, strict=True):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert scaled[True] < 1.0 and scaled[False] == 1.0
 
 
 def test_compiled_rows_only_for_the_default_tasks(make_random_snake, random_q) -> None:

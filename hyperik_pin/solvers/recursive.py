@@ -149,7 +149,9 @@ class RecursiveSolver(Solver):
         """The :class:`Solution` of a compiled solve (the joint-limit level's time is the
         whole call's, from ``start``; the others' 0): ``figures`` (K, 3) and ``levels``
         (K, 4) as :func:`hyperik_pin._kernels.solve_recursive_figures` gives them, and its
-        ``counts`` as a list (saturation passes, joints at a bound, finite bounds, ...)."""
+        ``counts`` as a list of ints (``counts.tolist()``: saturation passes, joints at a
+        bound, finite bounds, ...); ``names``, one per row of ``figures`` and ``levels``
+        (:meth:`CompiledSolution.level_statuses` does not check it, :attr:`levels` does)."""
         elapsed = time.perf_counter() - start
         return record(CompiledSolution, {
             "qdot": qdot, "saturated": saturated, "_names": names,
