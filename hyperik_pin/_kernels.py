@@ -1205,8 +1205,8 @@ def _cap(q: float, limit: float, dt: float, toward: float) -> float:
 def _raised_cosine(s: float) -> float:
     """``0.5 (1 + cos(π s))`` of an s clamped to [0, 1], eq. 3.12: 1 at 0 and 0 at 1
     without calling the cosine, the same bits (cos 0 = 1 and cos π = -1 in floating point;
-    most joints and obstacles are beyond their band, and a cosine costs about 20 ns); a
-    NaN stays NaN."""
+    most joints and obstacles are beyond their band: :func:`joint_bounds` at 50 joints
+    took 0.57 against 1.96 µs); a NaN stays NaN."""
     if s == 0.0:
         return 1.0
     if s == 1.0:
@@ -1328,7 +1328,7 @@ def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndar
         support: True where a joint moves a link, shape (L, n).
     """
     m, n = points.shape[0], joint_jacobian.shape[1]
-    out = np.zeros((m, n))
+    out = np.empty((m, n))  # every entry written by _reduced_row
     for r in range(m):
         _reduced_row(out[r], points[r], directions[r], links[r], joint_jacobian, support)
     return out
@@ -1337,7 +1337,8 @@ def reduced_jacobians(points: np.ndarray, links: np.ndarray, directions: np.ndar
 @njit(cache=True, inline="always")
 def _reduced_row(out: np.ndarray, point: np.ndarray, direction: np.ndarray, link: int,
                  joint_jacobian: np.ndarray, support: np.ndarray) -> None:
-    """One row of :func:`reduced_jacobians` into ``out`` (n,), which is zero."""
+    """One row of :func:`reduced_jacobians` into ``out`` (n,), every entry of it (zero
+    for the joints that do not support ``link``)."""
     px, py, pz = point[0], point[1], point[2]
     dx, dy, dz = direction[0], direction[1], direction[2]
     cx, cy, cz = py * dz - pz * dy, pz * dx - px * dz, px * dy - py * dx  # p x d
@@ -1413,7 +1414,7 @@ def stack_rows(near_obs: np.ndarray, near_links: np.ndarray, point_index: np.nda
     n_obs = clearance.shape[0]
     m = near_obs.shape[0]
     near_clear = np.empty(m)
-    near_j = np.zeros((m, n))
+    near_j = np.empty((m, n))  # every entry written by _reduced_row
     for r in range(m):
         k, link = near_obs[r], near_links[r]
         near_clear[r] = pair_clearance[k, link]

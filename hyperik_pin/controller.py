@@ -455,7 +455,7 @@ class Controller:
             state.normal, kin.joint_jacobian, *fixed.obstacles)
         tip: tuple[Any, ...] = (kin.tip_support, fixed.axes, kin.tip_position, target_pos,
                                 target_vel, fixed.pose_gain)
-        names = ("obstacles", "pose")
+        names = _LEVEL_NAMES
         start = time.perf_counter()
         qp = cast(HierarchicalQPSolver, self.solver)
         if qp.compiled and qp.use_active_set:
@@ -541,14 +541,10 @@ class Controller:
         tip = kin.tip_position  # the landing below replaces it
         err = work.error.item()
         scale, landed_clear = 1.0, True
-        if self.obstacles and s.step_check:
-            # qdot is the tick's own (n,) float64 array (or zeros)
-            landing = self._landing(q, qdot, pairs.clearance, self._guard_floor)
-            if landing[2]:  # a pair lands below its floor: scale the step
-                qdot, scale, landed_clear = self._check_step(q, qdot, state, bounds[0],
-                                                             bounds[1], landing)
-            else:
-                self._landed = landing[:2]
+        if self.obstacles and s.step_check:  # qdot is the tick's own (n,) float64 array
+            qdot, scale, landed_clear = self._check_step(
+                q, qdot, state, bounds[0], bounds[1],
+                self._landing(q, qdot, pairs.clearance, self._guard_floor))
         return self._finish(t, start, qdot, solution, statuses, checked, scale, landed_clear,
                             state, tip, target_pos, err, bounds[2], alpha)
 

@@ -662,8 +662,7 @@ class DistanceEngine:
             if m <= normals.shape[0]:
                 break
             # more pairs with points than there was room for: make room, and again
-            self._pair_room = min(self._round_centers.shape[0] * self._segment_shape[0],
-                                  max(2 * self._pair_room, m))
+            self._pair_room = min(clear.size, max(2 * self._pair_room, m))
             self._state_arrays = None
         pairs = record(PairDistances, {
             "clearance": clear, "near": near, "point_index": index,

@@ -649,6 +649,13 @@ COMPILED_CASES = [
 ]
 
 
+def _tip_at(robot: hk.RobotModel, q: np.ndarray) -> np.ndarray:
+    """The tip position [m] at ``q`` (a copy), where a test's moving target starts."""
+    kin = Kinematics(robot)
+    kin.update(q)
+    return kin.tip_position.copy()
+
+
 def controller_spheres_only(robot: hk.RobotModel, obstacles: tuple[Obstacle, ...]) -> bool:
     """Does the distance engine take its one-call sphere path (``DistanceEngine.state``)?"""
     return DistanceEngine(obstacles, robot.segments.radius)._all_spheres
@@ -670,9 +677,7 @@ def test_compiled_rows_tick_equals_the_build_problem_tick(make_random_snake, ran
     q0 = random_q(rng, robot, margin=0.05)
     obstacles = _world(rng, robot, q0, 5, seed % 2 == 0, floor)
     assert controller_spheres_only(robot, obstacles) is not floor
-    kin = Kinematics(robot)
-    kin.update(q0)
-    start = kin.tip_position.copy()
+    start = _tip_at(robot, q0)
 
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
         return start + np.array([0.1 * np.sin(t), 0.0, -0.1 * t]), np.array([0.1, 0.0, -0.1])
@@ -769,9 +774,7 @@ def test_hqp_compiled_cascade_tick_equals_the_python_cascade(make_random_snake, 
     plain_levels = HierarchicalQPSolver.solve_levels
     monkeypatch.setattr(HierarchicalQPSolver, "solve_levels", lambda self, problem: (
         handed.append(self.compiled), plain_levels(self, problem))[1])
-    kin = Kinematics(robot)
-    kin.update(q0)
-    start = kin.tip_position.copy()
+    start = _tip_at(robot, q0)
 
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
         return start + np.array([0.2 * np.sin(t), 0.0, -0.2 * t]), np.array([0.2, 0.0, -0.2])
@@ -806,9 +809,7 @@ def test_compiled_tick_follows_a_replaced_obstacle_task(make_random_snake, rando
     robot = make_random_snake(rng, "xz", joints=10)
     q0 = random_q(rng, robot, margin=0.05)
     obstacles = _world(rng, robot, q0, 6, True, False)
-    kin = Kinematics(robot)
-    kin.update(q0)
-    start = kin.tip_position.copy()
+    start = _tip_at(robot, q0)
 
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
         return start + np.array([0.2 * t, 0.0, -0.2 * t]), np.array([0.2, 0.0, -0.2])
@@ -893,9 +894,7 @@ def test_step_check_off_lands_nothing(make_random_snake, random_q, method: str) 
     robot = make_random_snake(rng, "xz", joints=8)
     q0 = random_q(rng, robot, margin=0.05)
     obstacles = _world(rng, robot, q0, 5, True, False)
-    kin = Kinematics(robot)
-    kin.update(q0)
-    start = kin.tip_position.copy()
+    start = _tip_at(robot, q0)
 
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:  # fast, to be scaled
         return start + np.array([3.0 * t, 0.0, -3.0 * t]), np.array([3.0, 0.0, -3.0])
