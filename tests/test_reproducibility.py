@@ -7,12 +7,14 @@ wrote (an ``np.empty`` entry left unset) or depended on an array's address would
 different bits in the two.
 
 - ``exact``, ``successive`` and ``hqp`` with the daqp backend: identical to the bit.
-- ``hqp`` with proxsuite (the default backend): agree to the solver's tolerance (1e-9),
-  not to the bit. Proxsuite's results change in their last bits from one process to
-  another on the same problem, and a last bit can change its iterations, within its own
-  tolerance (1e-10). Measured: on a 40-tick loop of the review's, q 4e-17 apart after the
-  first handed-over tick and 6e-14 three ticks later; in world 3 below, four of five further
-  processes 4e-12 from the first. The same loops with daqp were identical in every run.
+- ``hqp`` with proxsuite (the default backend): close, not equal. Proxsuite's results
+  change in their last bits from one process to another on the same problem, and a last
+  bit can change its iterations, within its own tolerance (1e-10 a solve), which the loop
+  then carries. Measured: on a 40-tick loop of the review's, q 4e-17 apart after the first
+  handed-over tick and 6e-14 three ticks later; in world 3 below, up to 9.4e-11 from the
+  first of 12 processes. The same loops with daqp were identical in every run. The test
+  allows proxsuite 1e-6: a bound far above what was measured, so that it does not fail
+  on proxsuite's spread, and far below a wrong solve.
 """
 
 from __future__ import annotations
@@ -112,7 +114,7 @@ def test_closed_loops_are_the_same_in_two_processes(tmp_path):
         a, b = _trace(run), _trace(other)
         assert np.all(np.isfinite(a)), name
         if name.endswith("proxsuite"):
-            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9, err_msg=name)
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-6, err_msg=name)
         else:
             assert run["trace"] == other["trace"], (
                 f"{name}: the two processes differ, by up to {np.max(np.abs(a - b)):.3g}")
