@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from ._jit import njit
 from ._kernels import (
     ACTIVE_SET_ROWS,
     _dot,

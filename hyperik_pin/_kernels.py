@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ._jit import njit
 
 #: Squared segment length below which a link counts as a point [m²].
 _EPS = 1e-12
