@@ -532,21 +532,10 @@ class Controller:
         counts = work.counts.tolist()
         solution = solver.solution(qdot, work.figures, work.levels, saturated, counts,
                                    _LEVEL_NAMES, solve_start)
-        statuses = solution.level_statuses()
         closing, finite = counts[3:]
-        checked: bool | None = bool(closing)
-        if not finite:
-            qdot, statuses, checked = self._hold_still(qdot, statuses, t)
-        self.last_state = state
-        tip = kin.tip_position  # the landing below replaces it
-        err = work.error.item()
-        scale, landed_clear = 1.0, True
-        if self.obstacles and s.step_check:  # qdot is the tick's own (n,) float64 array
-            qdot, scale, landed_clear = self._check_step(
-                q, qdot, state, bounds[0], bounds[1],
-                self._landing(q, qdot, pairs.clearance, self._guard_floor))
-        return self._finish(t, start, qdot, solution, statuses, checked, scale, landed_clear,
-                            state, tip, target_pos, err, bounds[2], alpha)
+        return self._finish(q, t, start, qdot, solution, bool(finite), bool(closing), state,
+                            bounds[0], bounds[1], target_pos, work.error.item(), bounds[2],
+                            alpha)
 
     def _workspace(self, pairs: int) -> _Workspace:
         """The compiled tick's workspace, with room for ``pairs`` near pairs."""
@@ -611,27 +600,29 @@ class Controller:
         if fixed.compiled:
             (solution, lower, upper, state, target_pos, h, alpha, checked, finite,
              err) = self._compiled_solve(q, t, fixed)
+            qdot = solution.qdot
         else:
             problem, state, target_pos, h = self.build_problem(q, t)
             solution = self.solver.solve(problem)
             lower, upper = problem.lower, problem.upper
             alpha = self.obstacle_task.activations(state)
-        qdot = solution.qdot
-        statuses: dict[str, str] = solution.level_statuses()
-        if not (all_finite(qdot) if finite is None else finite):
-            qdot, statuses, checked = self._hold_still(qdot, statuses, t)
-        self.last_state = state
-        # Kinematics.update replaces its tip position, and every tick has its own state:
-        # the report takes them as they are
-        tip = self.kinematics.tip_position
+            qdot = self._solved_qdot(solution)
+        if finite is None:
+            finite = all_finite(qdot)
         if err is None:
-            err = axes_distance(target_pos, tip, fixed.axes)
-        scale, landed_clear = 1.0, True
-        if self.obstacles and self.settings.step_check:
-            qdot, scale, landed_clear = self._check_step(np.asarray(q, dtype=float), qdot,
-                                                         state, lower, upper)
-        return self._finish(t, start, qdot, solution, statuses, checked, scale, landed_clear,
-                            state, tip, target_pos, err, h, alpha)
+            err = axes_distance(target_pos, self.kinematics.tip_position, fixed.axes)
+        return self._finish(np.asarray(q, dtype=float), t, start, qdot, solution, finite,
+                            checked, state, lower, upper, target_pos, err, h, alpha)
+
+    def _solved_qdot(self, solution: Solution) -> FloatArray:
+        """A solver's qdot as float64, checked to be one velocity per joint: the compiled
+        solves make theirs so, any other solver (a subclass, a baseline) is checked here,
+        where its qdot enters the tick."""
+        qdot = np.asarray(solution.qdot, dtype=np.float64)
+        if qdot.shape != (self.robot.nv,):
+            raise SolverError(f"{self.method}: qdot must be {self.robot.nv} velocities, got "
+                              f"shape {qdot.shape}")
+        return qdot
 
     def _hold_still(self, qdot: FloatArray, statuses: dict[str, str], t: float
                     ) -> tuple[FloatArray, dict[str, str], None]:
@@ -640,15 +631,27 @@ class Controller:
         logger.warning("t=%.4f: %s returned a non-finite qdot; holding still", t, self.method)
         return np.zeros_like(qdot), {name: "failed" for name in statuses}, None
 
-    def _finish(self, t: float, start: float, qdot: FloatArray, solution: Solution,
-                statuses: dict[str, str], checked: bool | None, scale: float,
-                landed_clear: bool, state: ObstacleState, tip: FloatArray,
-                target_pos: FloatArray, err: float, h: FloatArray, alpha: FloatArray
-                ) -> tuple[FloatArray, TickReport]:
-        """The tick's qdot and report after the step check: the obstacle level's status
-        (``infeasible`` when a pair lands below its floor or, with no scaling, the
-        first-order check ``checked`` fails; None: :meth:`_clearance_infeasible`), the
-        levels below it ``degraded`` by a scaled step."""
+    def _finish(self, q: FloatArray, t: float, start: float, qdot: FloatArray,
+                solution: Solution, finite: bool, checked: bool | None, state: ObstacleState,
+                lower: FloatArray, upper: FloatArray, target_pos: FloatArray, err: float,
+                h: FloatArray, alpha: FloatArray) -> tuple[FloatArray, TickReport]:
+        """Every solve's end: a non-finite qdot held still (:meth:`_hold_still`), the step
+        check (:meth:`_check_step`) of ``qdot`` from ``q`` (both float64 (n,): the solve's,
+        :meth:`_solved_qdot`), and the tick's qdot and report:
+        the obstacle level's status (``infeasible`` when a pair lands below its floor or,
+        with no scaling, the first-order check ``checked`` fails; None:
+        :meth:`_clearance_infeasible`), the levels below it ``degraded`` by a scaled step.
+        ``err`` is the tip's error before the step check's landing moves the kinematics."""
+        statuses = solution.level_statuses()
+        if not finite:
+            qdot, statuses, checked = self._hold_still(qdot, statuses, t)
+        self.last_state = state
+        # the landing replaces the kinematics' tip position, and every tick has its own
+        # state: the report takes them as they are now
+        tip = self.kinematics.tip_position
+        scale, landed_clear = 1.0, True
+        if self.obstacles and self.settings.step_check:
+            qdot, scale, landed_clear = self._check_step(q, qdot, state, lower, upper)
         infeasible = not landed_clear or (
             checked if checked is not None and scale == 1.0
             else self._clearance_infeasible(self._predicted(), qdot))
@@ -672,15 +675,6 @@ class Controller:
         """Kinematics and distances where ``qdot`` takes ``q`` (both (n,) float64) in one
         tick, and whether a pair lands below ``min(now, guard)``
         (:meth:`DistanceEngine.landing`)."""
-        qdot = np.asarray(qdot, dtype=np.float64)
-        if qdot.shape != q.shape:
-            raise SolverError(f"{self.method}: qdot must be {q.shape[0]} velocities, got shape "
-                              f"{qdot.shape}")
-        return self._landing(q, qdot, now, guard)
-
-    def _landing(self, q: FloatArray, qdot: FloatArray, now: FloatArray | None,
-                 guard: FloatArray | None) -> tuple[FloatArray, ObstacleState, bool]:
-        """:meth:`_land` of a qdot already checked (float64, of q's shape)."""
         robot, kin = self.robot, self.kinematics
         # the Euler step of integrate, with the kinematics in one compiled call unless a
         # subclass has its own step
@@ -695,9 +689,7 @@ class Controller:
         return q_next, state, below
 
     def _check_step(self, q: FloatArray, qdot: FloatArray, state: ObstacleState,
-                    lower: FloatArray, upper: FloatArray,
-                    landing: tuple[FloatArray, ObstacleState, bool] | None = None
-                    ) -> tuple[FloatArray, float, bool]:
+                    lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, float, bool]:
         """The step check (``ControllerSettings.step_check``): (qdot, scale, landed clear).
 
         A pair may not land below ``min(its clearance now, d_m / 2)``. ``qdot`` is scaled
@@ -705,10 +697,9 @@ class Controller:
         outside a limit), which always keeps the clearance of static obstacles. The scale
         is found by bisection on the pairs that failed, with forward kinematics only, and
         the landing is then checked on every pair. Methods that do not handle obstacles
-        are only checked. ``landing``: :meth:`_land` of ``qdot`` with the floors, if taken.
+        are only checked.
         """
-        q_next, landed, below = (self._land(q, qdot, state.pairs.clearance, self._guard_floor)
-                                 if landing is None else landing)
+        q_next, landed, below = self._land(q, qdot, state.pairs.clearance, self._guard_floor)
         if not below:
             self._landed = (q_next, landed)
             return qdot, 1.0, True

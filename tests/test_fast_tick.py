@@ -20,6 +20,7 @@ import pytest
 
 import hyperik_pin as hk
 from hyperik_pin._kernels import SATURATION_CAP, SATURATION_TOLERANCE
+from hyperik_pin.exceptions import SolverError
 from hyperik_pin.kinematics import Kinematics
 from hyperik_pin.obstacles import DistanceEngine, Obstacle, PairDistances
 from hyperik_pin.solvers.base import LevelReport, Solution
@@ -861,6 +862,28 @@ def test_a_solver_subclass_is_called(make_random_snake, random_q) -> None:
         assert not controller.compiled_rows
         controller.step(q, 0.0)
         assert calls.count(method) == 1, method
+
+
+@pytest.mark.parametrize("spheres", [0, 2])
+def test_a_solvers_qdot_of_the_wrong_length_is_refused(make_random_snake, random_q,
+                                                       spheres: int) -> None:
+    """A solver (here a subclass) whose qdot is not one velocity per joint: SolverError
+    naming the method and the shape, with obstacles (and the step check) or without."""
+    from hyperik_pin.solvers.recursive import ExactSolver
+
+    class Short(ExactSolver):
+        def solve(self, problem):  # type: ignore[no-untyped-def]
+            solution = super().solve(problem)
+            return Solution(solution.qdot[:-1], solution.levels, solution.saturated)
+
+    rng = np.random.default_rng(99_120)
+    robot = make_random_snake(rng, "xz", joints=6)
+    q = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q, spheres, True) if spheres else ()
+    controller = hk.Controller(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), "exact")
+    controller.solver = Short()
+    with pytest.raises(SolverError, match=r"exact: qdot must be 6 velocities, got shape \(5,\)"):
+        controller.step(q, 0.0)
 
 
 @pytest.mark.parametrize("method", ["exact", "hqp"])
