@@ -230,16 +230,12 @@ class Runner:
         tip error and clearance are recorded (the run's sanity figures cover every tick of
         its slices)."""
         gc.collect()
-        if timed:
-            _, error, clearance = self.tick()
-            self.k += 1
-            self.errors.append(error)
-            self.clearances.append(clearance)
-        for _ in range(ticks):
+        for i in range(ticks + timed):
             elapsed, error, clearance = self.tick()
             self.k += 1
             if timed:
-                self.samples.append(elapsed)
+                if i:
+                    self.samples.append(elapsed)
                 self.errors.append(error)
                 self.clearances.append(clearance)
 
