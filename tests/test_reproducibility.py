@@ -12,10 +12,11 @@ different bits in the two.
   change in their last bits from one process to another on the same problem, and a last
   bit can change its iterations, within its own tolerance (1e-10 a solve), which the loop
   then carries. Measured: on a 40-tick loop of the review's, q 4e-17 apart after the first
-  handed-over tick and 6e-14 three ticks later; in the three planar worlds below, 10
-  processes spread by 4e-17, 9e-12 and 4e-11 in q. The same loops with daqp were identical
-  in every run. The test allows proxsuite 1e-6: far above what was measured, so
-  that it does not fail on proxsuite's spread, and far below a wrong solve.
+  handed-over tick and 6e-14 three ticks later; in the three planar worlds below, ten
+  processes spread by 7e-12, 9e-10 and 0 in q (the third by 6e-17 in q̇ only). The same
+  loops with daqp were identical in every run. The test allows proxsuite 1e-6: far above
+  what was measured, so that it does not fail on proxsuite's spread, and far below a
+  wrong solve.
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ from hyperik_pin.testing import CheckedRun
 
 #: The worlds (``WorldParameters`` seed, joints, plane, obstacles, target) and the (method,
 #: backend) of each loop. In the planar ones ``hqp`` hands ticks to the Python cascade and
-#: its QP backend (daqp and proxsuite part there, by 3e-13 to 8e-10 in q); in the 3-D one the
+#: its QP backend (daqp and proxsuite part there, by 2e-14 to 2e-10 in q); in the 3-D one the
 #: levels conflict over a target inside an obstacle.
-WORLDS = ((20, 12, "xz", 8, "unreachable"), (25, 12, "xz", 8, "unreachable"),
-          (26, 9, "xz", 6, "reachable"), (12, 7, "3d", 5, "inside_obstacle"))
+WORLDS = ((22, 12, "xz", 8, "unreachable"), (25, 12, "xz", 8, "unreachable"),
+          (28, 9, "xz", 6, "reachable"), (12, 7, "3d", 5, "inside_obstacle"))
 METHODS = (("exact", None), ("successive", None), ("hqp", "daqp"), ("hqp", "proxsuite"))
 STEPS = 40
 
