@@ -4,15 +4,15 @@ numba keys a function's on-disk cache on the function's own source file, and a c
 function carries the machine code of every compiled function it calls. So when
 ``_kernels.py`` changed, ``_cascade.py``'s cached functions (``hqp``'s compiled cascade)
 kept calling the old kernels: the same source gave other results than a fresh compile
-(numba's own fix, "extend cache invalidation to include changes in other files", is an
-open pull request: numba/numba#8396, #9563). Here the freshness of a kernel file's cache
+(numba's own fix, "extend cache invalidation to include changes in other files", has
+not been merged: numba/numba#8396, #9563). Here the freshness of a kernel file's cache
 is that of every kernel file (:data:`KERNEL_FILES`): a change to one recompiles them all
 on first use. numba's own locators still choose where the cache lives
 (``NUMBA_CACHE_DIR``, ``__pycache__``, the user-wide directory). Functions of other
 files, other packages' included, are cached as numba does it.
 
-The locator list is a class attribute of numba's cache implementation (``CacheImpl``,
-``_CacheImpl`` before numba 0.61); if neither is there, the kernels are cached as numba
+The locator list is a class attribute of numba's cache implementation (``CacheImpl``;
+``_CacheImpl`` in older numba); if neither is there, the kernels are cached as numba
 does it, and a debug message says so. The kernel modules import ``njit`` from here, so
 the locator is in place before their first decorator.
 """
