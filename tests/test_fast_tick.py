@@ -404,6 +404,69 @@ def test_compiled_levels_equal_the_numpy_levels(method: str, projector: str, see
         assert a.damping == pytest.approx(b.damping, abs=1e-12)
 
 
+@pytest.mark.parametrize("method", ["exact", "successive"])
+@pytest.mark.parametrize("projector", ["full", "weighted"])
+@pytest.mark.parametrize("seed", range(4))
+def test_many_joints_saturated_below_a_level_equal_the_numpy_levels(method: str, projector: str,
+                                                                    seed: int) -> None:
+    """A 50-joint stack as the latency benchmark's at 100 spheres: a top level of a dozen
+    rows, then a tip task far beyond tight bounds that saturates 25-50 joints in the top
+    level's null space, to the end of its rank (the dense saturation, one basis row a pass): the compiled
+    pass gives the numpy pass's qdot (the truncated inverse of all the saturated rows
+    every pass) and reports, to 1e-9."""
+    from hyperik_pin import Level, get_solver
+
+    rng = np.random.default_rng(71_000 + seed)
+    n = 50
+    top = rng.normal(size=(12, n)) * rng.uniform(0.1, 1.0, (12, 1))
+    activation = np.where(rng.random(12) < 0.3, rng.uniform(0.0, 0.05, 12), 1.0)
+    levels = (Level.from_equalities("escape", top, 0.2 * rng.normal(size=12), activation),
+              Level.from_equalities("tip", rng.normal(size=(2, n)), 100.0 * rng.normal(size=2)))
+    bound = rng.uniform(0.05, 0.5, n)
+    problem = StackProblem(-bound, bound, levels, tuple(f"j{i}" for i in range(n)),
+                           np.zeros(n))
+    got = get_solver(method, activation_projector=projector).solve(problem)
+    want = REFERENCE_SOLVERS[method](activation_projector=projector).solve(problem)
+    assert got.levels[0].iterations >= 20  # a score of joints saturated or more
+    np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(got.saturated, want.saturated)
+    for a, b in zip(got.levels, want.levels, strict=True):
+        assert (a.rank, a.status, a.iterations) == (b.rank, b.status, b.iterations)
+        assert a.residual == pytest.approx(b.residual, abs=1e-9)
+
+
+@pytest.mark.parametrize("method", ["exact", "successive"])
+def test_saturated_rows_dependent_on_earlier_ones_equal_the_numpy_level(method: str) -> None:
+    """A level solved in a dense projector of rank 2 (a level above took all but two
+    directions): from the third saturated joint on, its row of the projector lies in the
+    span of the earlier ones, the orthonormal basis cannot take it, and the level falls
+    back to the truncated inverse of all of them. Random such levels give the numpy
+    level's qdot, projector and pass count."""
+    from hyperik_pin._kernels import _level
+
+    reference = REFERENCE_SOLVERS[method]()
+    dependent = 0
+    for seed in range(40):
+        rng = np.random.default_rng(72_000 + seed)
+        n = int(rng.integers(4, 9))
+        basis = np.linalg.qr(rng.normal(size=(n, 2)))[0]
+        proj = basis @ basis.T
+        a = rng.normal(size=(3, n))
+        b = 20.0 * rng.normal(size=3)
+        bound = rng.uniform(0.05, 1.0, n)
+        qdot = rng.uniform(-0.5, 0.5, n) * bound
+        weights = np.ones(3)
+        got = _level(a, b, qdot, proj, -bound, bound, weights, method == "exact", False,
+                     reference.epsilon, reference.max_damping, 64, True, False)
+        want_qdot, want_proj, _, used = reference._level(a, b, qdot, proj, -bound, bound,
+                                                         weights)
+        dependent += used > 3  # a third joint saturated
+        assert got[5] == used
+        np.testing.assert_allclose(got[0], want_qdot, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got[1], want_proj, rtol=0, atol=1e-9)
+    assert dependent >= 5
+
+
 def _reference_bounds(task, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """JointLimitTask.bounds in plain numpy, the code the compiled loop replaced."""
     from hyperik_pin.tasks.activation import binary_activation, cosine_activation
