@@ -913,21 +913,31 @@ def _times_projector(a: np.ndarray, proj: np.ndarray, diagonal: bool) -> np.ndar
 
 @njit(cache=True)
 def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, exact: bool,
-               epsilon: float, max_damping: float, diagonal: bool
+               epsilon: float, max_damping: float, diagonal: bool, reduced: np.ndarray,
+               basis: np.ndarray
                ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
     """One level's increment (``RecursiveSolver.solve``): (delta, rank, σ_min, λ, V_rᵀ,
     the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``).
-    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
+    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`).
+
+    With ``basis`` Q (k, n) not empty, the null space is ``N - QᵀQ`` without forming it
+    (:func:`_level`'s dense saturation): ``exact`` inverts ``reduced``, ``a (N - QᵀQ)``
+    as the level keeps it, and ``successive`` projects ``a^# b`` as ``N x - Qᵀ (Q x)``."""
     if exact:
-        ap = _times_projector(a, proj, diagonal)
+        ap = reduced if basis.shape[0] else _times_projector(a, proj, diagonal)
         rate = _mv(a, qdot)
         gap = np.empty(b.shape[0])
         for i in range(b.shape[0]):
             gap[i] = b[i] - rate[i]
-        delta, rank, smin, damp, basis = damped_solve(ap, gap, epsilon, max_damping)
-        return delta, rank, smin, damp, basis, ap
-    x, rank, smin, damp, basis = damped_solve(a, b, epsilon, max_damping)
-    return _mv(proj, x), rank, smin, damp, basis, a
+        delta, rank, smin, damp, vt = damped_solve(ap, gap, epsilon, max_damping)
+        return delta, rank, smin, damp, vt, ap
+    x, rank, smin, damp, vt = damped_solve(a, b, epsilon, max_damping)
+    delta = _mv(proj, x)
+    for k in range(basis.shape[0]):
+        d = _dot(basis[k], x)
+        for c in range(delta.shape[0]):
+            delta[c] -= d * basis[k, c]
+    return delta, rank, smin, damp, vt, a
 
 
 @njit(cache=True)
@@ -1104,12 +1114,9 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             for i in range(n):
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
-        if fast:
-            delta, rank, smin, damp, vt, inverted = _reduced_increment(
-                a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)
-        else:
-            delta, rank, smin, damp, vt, inverted = _increment(a, b, start, p, exact, epsilon,
-                                                               max_damping, diagonal)
+        delta, rank, smin, damp, vt, inverted = _increment(
+            a, b, start, p, exact, epsilon, max_damping, diagonal, reduced,
+            basis[:count] if fast else basis[:0])
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
         size = 1.0  # max(1, |candidate|), NaN left out
         for i in range(n):
@@ -1147,30 +1154,6 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     new_proj = _passed_projector(a, inverted, vt, p, weights, exact, weighted, epsilon,
                                  diagonal)
     return out, new_proj, rank, smin, damp, used
-
-
-@njit(cache=True)
-def _reduced_increment(a: np.ndarray, b: np.ndarray, start: np.ndarray, proj: np.ndarray,
-                       reduced: np.ndarray, basis: np.ndarray, exact: bool, epsilon: float,
-                       max_damping: float
-                       ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
-    """:func:`_increment` in the null space ``N - QᵀQ`` of the dense saturation
-    (:func:`_level`), not formed: ``exact`` inverts ``reduced`` (``a (N - QᵀQ)``, kept
-    by the level), ``successive`` projects ``a^# b`` as ``N x - Qᵀ (Q x)``."""
-    if exact:
-        rate = _mv(a, start)
-        gap = np.empty(b.shape[0])
-        for i in range(b.shape[0]):
-            gap[i] = b[i] - rate[i]
-        delta, rank, smin, damp, vt = damped_solve(reduced, gap, epsilon, max_damping)
-        return delta, rank, smin, damp, vt, reduced
-    x, rank, smin, damp, vt = damped_solve(a, b, epsilon, max_damping)
-    delta = _mv(proj, x)
-    for k in range(basis.shape[0]):
-        d = _dot(basis[k], x)
-        for c in range(delta.shape[0]):
-            delta[c] -= d * basis[k, c]
-    return delta, rank, smin, damp, vt, a
 
 
 @njit(cache=True)
