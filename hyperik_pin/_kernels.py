@@ -911,26 +911,45 @@ def _times_projector(a: np.ndarray, proj: np.ndarray, diagonal: bool) -> np.ndar
     return out
 
 
+@njit(cache=True, inline="always")
+def _exact_increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, ap: np.ndarray,
+                     epsilon: float, max_damping: float
+                     ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
+    """``exact``'s increment from ``qdot`` by the inverse of ``ap``, the level's rows in
+    its null space: :func:`_increment`'s result."""
+    rate = _mv(a, qdot)
+    gap = np.empty(b.shape[0])
+    for i in range(b.shape[0]):
+        gap[i] = b[i] - rate[i]
+    delta, rank, smin, damp, vt = damped_solve(ap, gap, epsilon, max_damping)
+    return delta, rank, smin, damp, vt, ap
+
+
 @njit(cache=True)
 def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, exact: bool,
-               epsilon: float, max_damping: float, diagonal: bool, reduced: np.ndarray,
-               basis: np.ndarray
+               epsilon: float, max_damping: float, diagonal: bool
                ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
     """One level's increment (``RecursiveSolver.solve``): (delta, rank, σ_min, λ, V_rᵀ,
     the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``).
-    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`).
-
-    With ``basis`` Q (k, n) not empty, the null space is ``N - QᵀQ`` without forming it
-    (:func:`_level`'s dense saturation): ``exact`` inverts ``reduced``, ``a (N - QᵀQ)``
-    as the level keeps it, and ``successive`` projects ``a^# b`` as ``N x - Qᵀ (Q x)``."""
+    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
     if exact:
-        ap = reduced if basis.shape[0] else _times_projector(a, proj, diagonal)
-        rate = _mv(a, qdot)
-        gap = np.empty(b.shape[0])
-        for i in range(b.shape[0]):
-            gap[i] = b[i] - rate[i]
-        delta, rank, smin, damp, vt = damped_solve(ap, gap, epsilon, max_damping)
-        return delta, rank, smin, damp, vt, ap
+        return _exact_increment(a, b, qdot, _times_projector(a, proj, diagonal), epsilon,
+                                max_damping)
+    x, rank, smin, damp, basis = damped_solve(a, b, epsilon, max_damping)
+    return _mv(proj, x), rank, smin, damp, basis, a
+
+
+@njit(cache=True)
+def _reduced_increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
+                       reduced: np.ndarray, basis: np.ndarray, exact: bool, epsilon: float,
+                       max_damping: float
+                       ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
+    """:func:`_increment` in the null space ``N - QᵀQ`` of :func:`_level`'s dense
+    saturation, not formed (Q: ``basis``, k x n): ``exact`` inverts ``reduced``,
+    ``a (N - QᵀQ)`` as the level keeps it; ``successive`` projects ``a^# b`` as
+    ``N x - Qᵀ (Q x)``."""
+    if exact:
+        return _exact_increment(a, b, qdot, reduced, epsilon, max_damping)
     x, rank, smin, damp, vt = damped_solve(a, b, epsilon, max_damping)
     delta = _mv(proj, x)
     for k in range(basis.shape[0]):
@@ -1048,12 +1067,10 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     used = 0
     candidate = np.empty(n)
     saturated = np.zeros(n, dtype=np.bool_)
-    # the dense saturation's basis Q (rows), S⁺'s coefficients on it, S⁺ gap, and a N
-    # less the basis's part (exact), formed from the first pass's a N
+    # the dense saturation (its arrays formed at its first pass: the basis Q (rows), S⁺'s
+    # coefficients on it, S⁺ gap, and a N less the basis's part for exact)
     dense = not diagonal
-    basis = reduced = np.empty((0, n))  # (formed at the first dense saturation)
-    coef = move = candidate[:0]
-    inverted = a  # what the pass's increment inverted (a N for exact)
+    fast = False  # this pass in N - QᵀQ, not formed
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
     top = 0.0
@@ -1061,7 +1078,6 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
         used += 1
         p = proj
         start = qdot
-        fast = False
         if n_sat and diagonal:
             p = proj.copy()
             start = qdot.copy()
@@ -1076,8 +1092,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 basis = np.empty((n, n))
                 coef = np.empty(n)
                 move = np.zeros(n)
-                if exact:  # the first pass's a N, not changed since
-                    reduced = inverted.copy()
+                reduced = _times_projector(a, proj, False) if exact else a  # the first pass's
             while dense and taken < n_sat:
                 row = sat_rows[taken]
                 norm = _add_saturated_row(proj[row], sat_values[taken] - qdot[row], basis,
@@ -1114,9 +1129,12 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             for i in range(n):
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
-        delta, rank, smin, damp, vt, inverted = _increment(
-            a, b, start, p, exact, epsilon, max_damping, diagonal, reduced,
-            basis[:count] if fast else basis[:0])
+        if fast:
+            delta, rank, smin, damp, vt, inverted = _reduced_increment(
+                a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)
+        else:
+            delta, rank, smin, damp, vt, inverted = _increment(a, b, start, p, exact, epsilon,
+                                                               max_damping, diagonal)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
         size = 1.0  # max(1, |candidate|), NaN left out
         for i in range(n):
