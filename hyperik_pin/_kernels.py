@@ -1070,7 +1070,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     # the dense saturation (its arrays formed at its first pass: the basis Q (rows), S⁺'s
     # coefficients on it, S⁺ gap, and a N less the basis's part for exact)
     dense = not diagonal
-    fast = False  # this pass in N - QᵀQ, not formed
+    inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
     top = 0.0
@@ -1092,8 +1092,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 basis = np.empty((n, n))
                 coef = np.empty(n)
                 move = np.zeros(n)
-                reduced = _times_projector(a, proj, False) if exact else a  # the first pass's
-            while dense and taken < n_sat:
+                reduced = inverted  # the first pass's a N (its own array), updated in place
+            while taken < n_sat:
                 row = sat_rows[taken]
                 norm = _add_saturated_row(proj[row], sat_values[taken] - qdot[row], basis,
                                           coef, count, top)
@@ -1112,8 +1112,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                             for c in range(n):
                                 reduced[i, c] -= aq * q_row[c]
                     count += 1
-            fast = dense
-            if fast:
+            if dense:
                 start = np.empty(n)
                 for i in range(n):
                     start[i] = qdot[i] + move[i]
@@ -1129,6 +1128,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             for i in range(n):
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
+        fast = n_sat > 0 and dense  # this pass in N - QᵀQ, not formed
         if fast:
             delta, rank, smin, damp, vt, inverted = _reduced_increment(
                 a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)

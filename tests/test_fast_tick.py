@@ -411,9 +411,9 @@ def test_many_joints_saturated_below_a_level_equal_the_numpy_levels(method: str,
                                                                     seed: int) -> None:
     """A 50-joint stack as the latency benchmark's at 100 spheres: a top level of a dozen
     rows, then a tip task far beyond tight bounds that saturates 25-50 joints in the top
-    level's null space, to the end of its rank (the dense saturation, one basis row a pass): the compiled
-    pass gives the numpy pass's qdot (the truncated inverse of all the saturated rows
-    every pass) and reports, to 1e-9."""
+    level's null space, to the end of its rank (the dense saturation, one basis row a
+    pass): the compiled pass gives the numpy pass's qdot (the truncated inverse of all
+    the saturated rows every pass) and reports, to 1e-9."""
     from hyperik_pin import Level, get_solver
 
     rng = np.random.default_rng(71_000 + seed)
