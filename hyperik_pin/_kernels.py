@@ -446,9 +446,12 @@ def _inverse_from_svd(u: np.ndarray, inv_s: np.ndarray, vt: np.ndarray) -> np.nd
 
 #: Rows up to which the small SVDs are one-sided Jacobi rotations of the rows themselves
 #: (no LAPACK call). Measured on these machines (random rows, some graded over 1e-4):
-#: rotations take 2.5 against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50, about the same
-#: at 8 x 50, and lose from there unless turned first (:data:`TURNED_ROWS`).
-JACOBI_ROWS = 8
+#: rotations take 2.5 against 5.5 µs at 2 x 50 and 5 against 10 at 4 x 50; the rows
+#: turned first (:data:`TURNED_ROWS`) take about the same from 3 to 5 rows (graded 4 x
+#: 50: 2.9 against 2.8 µs, 5 x 50: 3.8 against 4.1) and half from 6 on (the latency
+#: benchmark's 50-joint, 100-sphere obstacle levels, in a compiled loop: 3.9 against 7.5
+#: µs at 6 x 50, 4.7 against 11.3 at 7 x 50, 5.7 against 15.5 at 8 x 50).
+JACOBI_ROWS = 4
 #: Rows up to which larger SVDs (:func:`thin_svd`) are rotations too, of the rows first
 #: turned by the eigenvectors of their Gram matrix ``a aᵀ`` (:func:`symmetric_eigen`,
 #: m x m). The turned rows are orthogonal but for the Gram matrix's rounding: one sweep
