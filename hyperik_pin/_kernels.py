@@ -1026,12 +1026,15 @@ def _add_saturated_row(row: np.ndarray, gap: float, basis: np.ndarray, coef: np.
     if norm == 0.0:
         return 0.0
     carried = 0.0  # Σ_k L[count, k] coef_k
-    for _ in range(2):
+    d = np.empty(count)
+    for _ in range(2):  # classical Gram-Schmidt, twice: the dots independent
         for e in range(count):
-            d = _dot(basis[e], u)
-            carried += d * coef[e]
+            d[e] = _free_dot(basis[e], u)
+        for e in range(count):
+            carried += d[e] * coef[e]
+            de = d[e]
             for c in range(n):
-                u[c] -= d * basis[e, c]
+                u[c] -= de * basis[e, c]
     rest = math.sqrt(_dot(u, u))
     if not rest > DEPENDENT_ROW * max(top, norm):  # NaN too: the SVD path decides
         return -1.0
