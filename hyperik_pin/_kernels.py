@@ -811,6 +811,101 @@ def damped_solve(a: np.ndarray, rhs: np.ndarray, epsilon: float, max_damping: fl
     return x, rank, sigma_min, damping, np.ascontiguousarray(vt[:rank])
 
 
+@njit(cache=True, error_model="numpy")
+def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
+                             max_damping: float, b: np.ndarray, ut: np.ndarray,
+                             norms: np.ndarray, x: np.ndarray) -> tuple[int, float, float, bool]:
+    """:func:`damped_solve` of ``a`` (m, n), m <= :data:`JACOBI_ROWS`, into the caller's
+    ``x`` (n,), with the caller's work arrays ``b`` (m, n), ``ut`` (m, m) and ``norms``
+    (m,): the same rotations, damping and sums as :func:`_jacobi_svd` (unturned),
+    :func:`_damped_values` and :func:`damped_solve`, to the bit, without their dozen
+    arrays (the dense saturation's passes, :func:`_level`, solve a level of a few rows
+    once a pass, up to tens of times a tick). Returns (rank, σ_min, λ, settled); not
+    settled (or entries beyond 2^±200, which :func:`_jacobi_svd` scales): nothing is
+    formed, the caller takes :func:`damped_solve`."""
+    m, n = a.shape
+    top = 0.0
+    for i in range(m):
+        for c in range(n):
+            top = max(top, abs(a[i, c]))
+    if m == 0 or n == 0 or (0.0 < top < math.inf and not _UNSCALED_LOW < top < _UNSCALED_HIGH):
+        return 0, 0.0, 0.0, False
+    for i in range(m):
+        for c in range(n):
+            b[i, c] = a[i, c]
+        for r in range(m):
+            ut[i, r] = 1.0 if i == r else 0.0
+    tol = 2.220446049250313e-16 * m
+    settled = False
+    for i in range(m):
+        norms[i] = _dot(b[i], b[i])
+    for _ in range(40):
+        rotated = False
+        for i in range(m - 1):
+            bi, ui = b[i], ut[i]
+            for j in range(i + 1, m):
+                bj = b[j]
+                gamma = _dot(bi, bj)
+                alpha, beta = norms[i], norms[j]
+                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for c in range(n):
+                    xc, yc = bi[c], bj[c]
+                    bi[c] = cs * xc - sn * yc
+                    bj[c] = sn * xc + cs * yc
+                uj = ut[j]
+                for r in range(m):
+                    xr, yr = ui[r], uj[r]
+                    ui[r] = cs * xr - sn * yr
+                    uj[r] = sn * xr + cs * yr
+                norms[i] = _dot(bi, bi)
+                norms[j] = _dot(bj, bj)
+        if not rotated:
+            settled = True
+            break
+    if not settled:
+        return 0, 0.0, 0.0, False
+    for i in range(m):
+        norms[i] = math.sqrt(norms[i])  # the singular values, in row order
+    # descending, ties in row order (np.argsort's for these sizes): a selection by rank
+    largest = -1.0
+    for i in range(m):
+        largest = max(largest, norms[i])
+    smallest = math.inf
+    for i in range(m):
+        smallest = min(smallest, norms[i])
+    sigma_min = smallest
+    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
+    tiny = max(RANK_TOLERANCE * largest, ABSOLUTE_RANK_TOLERANCE)
+    for c in range(n):
+        x[c] = 0.0
+    rank = 0
+    for _ in range(m):  # the next largest: the rank's prefix of the sorted values
+        i = -1
+        for j in range(m):  # the first of the largest not yet taken (taken: negated)
+            if norms[j] >= 0.0 and (i < 0 or norms[j] > norms[i]):
+                i = j
+        s = norms[i]
+        norms[i] = -1.0
+        if not s > tiny:
+            break
+        rank += 1
+        coef = 0.0
+        for r in range(m):
+            coef += ut[i, r] * rhs[r]
+        coef *= s / (s * s + lam2)
+        for c in range(n):
+            x[c] += coef * (b[i, c] / s)
+    if rank == 0 and not all_finite(rhs):
+        x[:] = np.nan
+    return rank, sigma_min, math.sqrt(lam2), True
+
+
 @njit(cache=True)
 def truncated_inverse(a: np.ndarray) -> np.ndarray:
     """Undamped pseudo-inverse, singular values below the tolerances set to zero."""
@@ -1065,7 +1160,11 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     benchmark's 50-joint, 100-sphere tip level (captured ticks, medians), the truncated
     inverse against this: 52 against 20 µs at 8 passes, 301 against 55 at 20, 499
     against 79 at 26. The same results to rounding (tested against the SVD's); rows near
-    the span of the earlier ones go back to the SVD (:data:`DEPENDENT_ROW`)."""
+    the span of the earlier ones go back to the SVD (:data:`DEPENDENT_ROW`). ``exact``'s
+    level of at most :data:`JACOBI_ROWS` rows that passes no projector (the tip's) solves
+    each of these passes in one array (:func:`_small_damped_solve_into`, the same bits as
+    :func:`damped_solve`): on the same tip levels, in a compiled loop, 0.61x the time at
+    21-27 passes, 0.64x at 11-15."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -1076,6 +1175,13 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     # the dense saturation (its arrays formed at its first pass: the basis Q (rows), S⁺'s
     # coefficients on it, S⁺ gap, and a N less the basis's part for exact)
     dense = not diagonal
+    # exact's level of a few rows that passes no projector (the tip's): its dense passes
+    # solve in one array (_small_damped_solve_into), formed at the first of them
+    small = (dense and exact and not passes_projector and a.shape[0] <= JACOBI_ROWS
+             and a.shape[0] * n <= SMALL_PRODUCT)
+    m_rows = a.shape[0]
+    k_w = 2 * m_rows + n
+    held = candidate  # (bound before the loop to an array of its type)
     inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
@@ -1099,6 +1205,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 coef = np.empty(n)
                 move = np.zeros(n)
                 reduced = inverted  # the first pass's a N (its own array), updated in place
+                if small:
+                    held = np.empty(k_w + m_rows * m_rows + m_rows * n)
             while taken < n_sat:
                 row = sat_rows[taken]
                 norm = _add_saturated_row(proj[row], sat_values[taken] - qdot[row], basis,
@@ -1135,7 +1243,26 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
         fast = n_sat > 0 and dense  # this pass in N - QᵀQ, not formed
-        if fast:
+        solved = False
+        if fast and small:  # exact's increment (_exact_increment) in the level's arrays
+            # (views of one array, formed each pass: arrays bound in a branch of the loop
+            # and read in later passes made each pass twice as slow, measured)
+            gap_w = held[:m_rows]
+            delta_w = held[m_rows:m_rows + n]
+            norms_w = held[m_rows + n:k_w]
+            ut_w = held[k_w:k_w + m_rows * m_rows].reshape((m_rows, m_rows))
+            b_w = held[k_w + m_rows * m_rows:].reshape((m_rows, n))
+            for i in range(m_rows):
+                total = 0.0  # (a start)_i as _mv sums it
+                for c in range(n):
+                    total += a[i, c] * start[c]
+                gap_w[i] = b[i] - total
+            rank, smin, damp, solved = _small_damped_solve_into(
+                reduced, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w)
+            delta = delta_w
+        if solved:
+            pass  # (vt and inverted are read only by a level that passes a projector)
+        elif fast:
             delta, rank, smin, damp, vt, inverted = _reduced_increment(
                 a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)
         else:

@@ -1126,6 +1126,45 @@ def test_small_svd_equals_lapack(seed: int, which: str) -> None:
         np.testing.assert_allclose(vt[:rank] @ vt[:rank].T, np.eye(rank), atol=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_small_damped_solve_in_place_is_damped_solve_to_the_bit(seed: int) -> None:
+    """The tip level's dense saturation passes solve in the level's own arrays
+    (``_small_damped_solve_into``): the same x, rank, σ_min and λ as ``damped_solve``, to
+    the bit, on rows up to JACOBI_ROWS (graded, dependent, zero, near the damping zone and
+    the rank tolerance), whatever the work arrays held before; rows of 1e±250 (which the
+    rotations scale) and non-finite rows are not solved there: the caller takes
+    ``damped_solve``."""
+    from hyperik_pin._kernels import JACOBI_ROWS, _small_damped_solve_into, damped_solve
+
+    rng = np.random.default_rng(98_000 + seed)
+    epsilon, max_damping = 0.05, 0.1
+    for trial in range(200):
+        m = int(rng.integers(1, JACOBI_ROWS + 1))
+        n = int(rng.integers(m, 60))
+        a = rng.normal(size=(m, n)) * np.logspace(0, -rng.uniform(0, 9), m)[:, None]
+        kind = trial % 4
+        if kind == 1 and m > 1:
+            a[-1] = -2.0 * a[0]  # dependent
+        elif kind == 2:
+            a[-1] = 0.0
+        elif kind == 3:
+            a *= rng.choice([1e-2, 0.03, 0.05])  # σ_min near or inside the damping zone
+        rhs = rng.normal(size=m)
+        want = damped_solve(a, rhs, epsilon, max_damping)
+        b, ut, norms, x = (rng.normal(size=(m, n)), rng.normal(size=(m, m)), rng.normal(size=m),
+                           rng.normal(size=n))
+        rank, sigma_min, damping, solved = _small_damped_solve_into(a, rhs, epsilon, max_damping,
+                                                                    b, ut, norms, x)
+        assert solved
+        np.testing.assert_array_equal(x, want[0])
+        assert (rank, sigma_min, damping) == want[1:4]
+    a = rng.normal(size=(2, 10))
+    for bad in (1e250 * a, np.where(np.arange(10) == 3, np.nan, a)):
+        assert not _small_damped_solve_into(bad, np.ones(2), epsilon, max_damping,
+                                            np.empty((2, 10)), np.empty((2, 2)), np.empty(2),
+                                            np.empty(10))[3]
+
+
 def test_measured_state_codes() -> None:
     """``Controller._measure``'s one call: a non-finite q anywhere, the landed posture
     (equal values, not the same array), another posture, no landing to compare with."""
