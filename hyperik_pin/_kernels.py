@@ -962,14 +962,18 @@ def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray,
     basis = np.empty((k, n))
     kept = np.empty(k)
     u = np.empty(n)
+    d = np.empty(k)
     count = 0
     for row in order:
         for c in range(n):
             u[c] = rows[row, c]
-        for e in range(count):
-            d = _dot(basis[e], u)
-            for c in range(n):
-                u[c] -= d * basis[e, c]
+        for _ in range(2):  # classical Gram-Schmidt, twice: the dots independent
+            for e in range(count):
+                d[e] = _free_dot(basis[e], u)
+            for e in range(count):
+                de = d[e]
+                for c in range(n):
+                    u[c] -= de * basis[e, c]
         norm = math.sqrt(_dot(u, u))
         if norm <= max(1e-7 * math.sqrt(_dot(rows[row], rows[row])), ABSOLUTE_RANK_TOLERANCE):
             continue
@@ -1162,9 +1166,9 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     against 79 at 26. The same results to rounding (tested against the SVD's); rows near
     the span of the earlier ones go back to the SVD (:data:`DEPENDENT_ROW`). ``exact``'s
     level of at most :data:`JACOBI_ROWS` rows that passes no projector (the tip's) solves
-    each of these passes in one array (:func:`_small_damped_solve_into`, the same bits as
-    :func:`damped_solve`): on the same tip levels, in a compiled loop, 0.61x the time at
-    21-27 passes, 0.64x at 11-15."""
+    its first pass and these in one array (:func:`_small_damped_solve_into`, the same
+    bits as :func:`damped_solve`): on the same tip levels, in a compiled loop, 0.57x the
+    time at 21-27 passes, 0.60x at 11-15, 0.85x at one pass."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -1181,7 +1185,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
              and a.shape[0] * n <= SMALL_PRODUCT)
     m_rows = a.shape[0]
     k_w = 2 * m_rows + n
-    held = candidate  # (bound before the loop to an array of its type)
+    held = np.empty(k_w + m_rows * m_rows + m_rows * n) if small else candidate
     inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
@@ -1205,8 +1209,6 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 coef = np.empty(n)
                 move = np.zeros(n)
                 reduced = inverted  # the first pass's a N (its own array), updated in place
-                if small:
-                    held = np.empty(k_w + m_rows * m_rows + m_rows * n)
             while taken < n_sat:
                 row = sat_rows[taken]
                 norm = _add_saturated_row(proj[row], sat_values[taken] - qdot[row], basis,
@@ -1244,9 +1246,14 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             p = _minus(p, _mm(sat_inv, sp))
         fast = n_sat > 0 and dense  # this pass in N - QᵀQ, not formed
         solved = False
-        if fast and small:  # exact's increment (_exact_increment) in the level's arrays
+        if small and (fast or n_sat == 0):  # exact's increment in the level's arrays
             # (views of one array, formed each pass: arrays bound in a branch of the loop
             # and read in later passes made each pass twice as slow, measured)
+            if n_sat == 0:  # the rows in N, kept for the passes (inverted, reduced)
+                inverted = _times_projector(a, proj, False)
+                rows_n = inverted
+            else:
+                rows_n = reduced
             gap_w = held[:m_rows]
             delta_w = held[m_rows:m_rows + n]
             norms_w = held[m_rows + n:k_w]
@@ -1258,7 +1265,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                     total += a[i, c] * start[c]
                 gap_w[i] = b[i] - total
             rank, smin, damp, solved = _small_damped_solve_into(
-                reduced, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w)
+                rows_n, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w)
             delta = delta_w
         if solved:
             pass  # (vt and inverted are read only by a level that passes a projector)
