@@ -814,13 +814,15 @@ def damped_solve(a: np.ndarray, rhs: np.ndarray, epsilon: float, max_damping: fl
 @njit(cache=True, error_model="numpy")
 def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
                              max_damping: float, b: np.ndarray, ut: np.ndarray,
-                             norms: np.ndarray, x: np.ndarray) -> tuple[int, float, float, bool]:
+                             norms: np.ndarray, x: np.ndarray, vt: np.ndarray
+                             ) -> tuple[int, float, float, bool]:
     """:func:`damped_solve` of ``a`` (m, n), m <= :data:`JACOBI_ROWS`, into the caller's
     ``x`` (n,), with the caller's work arrays ``b`` (m, n), ``ut`` (m, m) and ``norms``
     (m,): the same rotations, damping and sums as :func:`_jacobi_svd` (unturned),
     :func:`_damped_values` and :func:`damped_solve`, to the bit, without their dozen
-    arrays (the dense saturation's passes, :func:`_level`, solve a level of a few rows
-    once a pass, up to tens of times a tick). Returns (rank, σ_min, λ, settled); not
+    arrays (:func:`_level` solves a level of a few rows once a pass, up to tens of times
+    a tick); V_rᵀ into the first rank rows of ``vt`` (m, n) unless it has no rows.
+    Returns (rank, σ_min, λ, settled); not
     settled (or entries beyond 2^±200, which :func:`_jacobi_svd` scales): nothing is
     formed, the caller takes :func:`damped_solve`."""
     m, n = a.shape
@@ -901,6 +903,9 @@ def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
         coef *= s / (s * s + lam2)
         for c in range(n):
             x[c] += coef * (b[i, c] / s)
+        if vt.shape[0]:
+            for c in range(n):
+                vt[rank - 1, c] = b[i, c] / s
     if rank == 0 and not all_finite(rhs):
         x[:] = np.nan
     return rank, sigma_min, math.sqrt(lam2), True
@@ -1165,10 +1170,10 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     inverse against this: 52 against 20 µs at 8 passes, 301 against 55 at 20, 499
     against 79 at 26. The same results to rounding (tested against the SVD's); rows near
     the span of the earlier ones go back to the SVD (:data:`DEPENDENT_ROW`). ``exact``'s
-    level of at most :data:`JACOBI_ROWS` rows that passes no projector (the tip's) solves
-    its first pass and these in one array (:func:`_small_damped_solve_into`, the same
-    bits as :func:`damped_solve`): on the same tip levels, in a compiled loop, 0.57x the
-    time at 21-27 passes, 0.60x at 11-15, 0.85x at one pass."""
+    level of at most :data:`JACOBI_ROWS` rows solves its passes in one array
+    (:func:`_small_damped_solve_into`, the same bits as :func:`damped_solve`): on the
+    same tip levels, in a compiled loop, 0.57x the time at 21-27 passes, 0.60x at 11-15,
+    0.85x at one pass; the 13-joint, 5-sphere tick's solve in-kernel 6.0 -> 5.3 µs."""
     n = qdot.shape[0]
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
@@ -1179,13 +1184,13 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     # the dense saturation (its arrays formed at its first pass: the basis Q (rows), S⁺'s
     # coefficients on it, S⁺ gap, and a N less the basis's part for exact)
     dense = not diagonal
-    # exact's level of a few rows that passes no projector (the tip's): its dense passes
-    # solve in one array (_small_damped_solve_into), formed at the first of them
-    small = (dense and exact and not passes_projector and a.shape[0] <= JACOBI_ROWS
-             and a.shape[0] * n <= SMALL_PRODUCT)
+    # exact's level of a few rows: its passes solve in one array (_small_damped_solve_into)
     m_rows = a.shape[0]
+    small = exact and m_rows <= JACOBI_ROWS and m_rows * n <= SMALL_PRODUCT
     k_w = 2 * m_rows + n
-    held = np.empty(k_w + m_rows * m_rows + m_rows * n) if small else candidate
+    k_v = k_w + m_rows * m_rows + m_rows * n  # then V_rᵀ if the level passes a projector
+    held = (np.empty(k_v + (m_rows * n if passes_projector else 0)) if small
+            else candidate)
     inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
@@ -1246,29 +1251,27 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
             p = _minus(p, _mm(sat_inv, sp))
         fast = n_sat > 0 and dense  # this pass in N - QᵀQ, not formed
         solved = False
-        if small and (fast or n_sat == 0):  # exact's increment in the level's arrays
-            # (views of one array, formed each pass: arrays bound in a branch of the loop
-            # and read in later passes made each pass twice as slow, measured)
-            if n_sat == 0:  # the rows in N, kept for the passes (inverted, reduced)
-                inverted = _times_projector(a, proj, False)
-                rows_n = inverted
-            else:
-                rows_n = reduced
+        if small:  # exact's increment (_exact_increment) in the level's arrays: views of
+            # one array, formed each pass (arrays bound in a branch of the loop and read
+            # in later passes made each pass twice as slow, measured)
+            rows_n = reduced if fast else _times_projector(a, p, diagonal)  # a N
             gap_w = held[:m_rows]
             delta_w = held[m_rows:m_rows + n]
             norms_w = held[m_rows + n:k_w]
             ut_w = held[k_w:k_w + m_rows * m_rows].reshape((m_rows, m_rows))
-            b_w = held[k_w + m_rows * m_rows:].reshape((m_rows, n))
+            b_w = held[k_w + m_rows * m_rows:k_v].reshape((m_rows, n))
+            vt_w = held[k_v:].reshape((m_rows if passes_projector else 0, n))
             for i in range(m_rows):
                 total = 0.0  # (a start)_i as _mv sums it
                 for c in range(n):
                     total += a[i, c] * start[c]
                 gap_w[i] = b[i] - total
             rank, smin, damp, solved = _small_damped_solve_into(
-                rows_n, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w)
-            delta = delta_w
+                rows_n, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w, vt_w)
+            if solved:
+                delta, vt, inverted = delta_w, vt_w[:rank], rows_n
         if solved:
-            pass  # (vt and inverted are read only by a level that passes a projector)
+            pass
         elif fast:
             delta, rank, smin, damp, vt, inverted = _reduced_increment(
                 a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)

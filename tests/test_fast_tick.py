@@ -1128,9 +1128,9 @@ def test_small_svd_equals_lapack(seed: int, which: str) -> None:
 
 @pytest.mark.parametrize("seed", range(4))
 def test_small_damped_solve_in_place_is_damped_solve_to_the_bit(seed: int) -> None:
-    """The tip level's dense saturation passes solve in the level's own arrays
-    (``_small_damped_solve_into``): the same x, rank, σ_min and λ as ``damped_solve``, to
-    the bit, on rows up to JACOBI_ROWS (graded, dependent, zero, near the damping zone and
+    """``exact``'s levels of a few rows solve in the level's own arrays
+    (``_small_damped_solve_into``): the same x, rank, σ_min, λ and V_rᵀ as ``damped_solve``,
+    to the bit, on rows up to JACOBI_ROWS (graded, dependent, zero, near the damping zone and
     the rank tolerance), whatever the work arrays held before; rows of 1e±250 (which the
     rotations scale) and non-finite rows are not solved there: the caller takes
     ``damped_solve``."""
@@ -1153,16 +1153,19 @@ def test_small_damped_solve_in_place_is_damped_solve_to_the_bit(seed: int) -> No
         want = damped_solve(a, rhs, epsilon, max_damping)
         b, ut, norms, x = (rng.normal(size=(m, n)), rng.normal(size=(m, m)), rng.normal(size=m),
                            rng.normal(size=n))
+        vt = rng.normal(size=(m if trial % 2 else 0, n))  # V_rᵀ wanted, or not
         rank, sigma_min, damping, solved = _small_damped_solve_into(a, rhs, epsilon, max_damping,
-                                                                    b, ut, norms, x)
+                                                                    b, ut, norms, x, vt)
         assert solved
         np.testing.assert_array_equal(x, want[0])
         assert (rank, sigma_min, damping) == want[1:4]
+        if vt.shape[0]:
+            np.testing.assert_array_equal(vt[:rank], want[4])
     a = rng.normal(size=(2, 10))
     for bad in (1e250 * a, np.where(np.arange(10) == 3, np.nan, a)):
         assert not _small_damped_solve_into(bad, np.ones(2), epsilon, max_damping,
                                             np.empty((2, 10)), np.empty((2, 2)), np.empty(2),
-                                            np.empty(10))[3]
+                                            np.empty(10), np.empty((2, 10)))[3]
 
 
 def test_measured_state_codes() -> None:
