@@ -1940,39 +1940,54 @@ def hand_out(qdot: np.ndarray, bounds: np.ndarray, alpha: np.ndarray, saturated:
 
 
 @njit(cache=True)
-def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray,
-                   middle: np.ndarray, band: np.ndarray, limited: np.ndarray, locked: np.ndarray,
-                   max_velocity: float, dt: float, limit_gain: float, smooth: bool,
+def recursive_tick(q: np.ndarray, joint_values: np.ndarray, joint_flags: np.ndarray,
                    near_obs: np.ndarray, near_links: np.ndarray, point_index: np.ndarray,
                    pair_points: np.ndarray, pair_normals: np.ndarray, pair_clearance: np.ndarray,
                    clearance: np.ndarray, critical_link: np.ndarray, link_point: np.ndarray,
                    normal: np.ndarray, joint_jacobian: np.ndarray, support: np.ndarray,
-                   critical: np.ndarray, influence: np.ndarray, safety: np.ndarray,
-                   obstacle_gain: float, damper_gain: float, guard: bool,
-                   tip_support: np.ndarray, axes: np.ndarray, tip: np.ndarray,
-                   target_position: np.ndarray, target_velocity: np.ndarray, pose_gain: float,
-                   exact: bool, weighted: bool, epsilon: float, max_damping: float,
-                   max_saturation_passes: int, max_inequality_passes: int,
+                   obstacle_values: np.ndarray, tip_support: np.ndarray, axes: np.ndarray,
+                   tip: np.ndarray, target_position: np.ndarray, target_velocity: np.ndarray,
+                   constants: np.ndarray, exact: bool, weighted: bool, epsilon: float,
+                   max_damping: float, max_saturation_passes: int, max_inequality_passes: int,
                    inequality_tolerance: float, infeasible_tolerance: float,
                    out_qdot: np.ndarray, out_bounds: np.ndarray, out_alpha: np.ndarray,
                    out_saturated: np.ndarray, out_near_clear: np.ndarray,
-                   out_near_j: np.ndarray, out_figures: np.ndarray, out_levels: np.ndarray,
-                   out_counts: np.ndarray, out_error: np.ndarray) -> None:
+                   out_near_j: np.ndarray, out_reals: np.ndarray, out_ints: np.ndarray) -> None:
     r"""The solve of one tick of ``exact`` or ``successive`` with the default tasks, in one
     call: :func:`joint_bounds`, :func:`stack_rows` (escape rows, the guard's dampers if
     ``guard``, the tip), :func:`solve_recursive`, and the first-order check of
     ``Controller._clearance_infeasible`` on the result.
 
+    The inputs that follow the tasks and settings come packed (each argument of a
+    compiled call costs about 0.1 µs, an array, or 35 ns, a number, measured; 52
+    arguments took a 13-joint tick of 30 µs 2.8 µs): ``joint_values`` (4, n), the joint
+    bounds' lower and upper limits, middle and band; ``joint_flags`` (2, n), limited and
+    locked; ``obstacle_values`` (3, O), each obstacle's d_m, d_i and safety distance;
+    ``constants`` (8,): the maximum joint velocity, dt, the limit gain, 1 if the
+    activation is smooth, the obstacle and damper gains, 1 for the guard's dampers, the
+    pose gain.
+
     The results go to the caller's arrays (a compiled function's returned arrays cost about
     a microsecond each): ``out_qdot`` (n,); ``out_bounds`` (3, n), the bounds' lower, upper
     and activation; ``out_alpha`` (O,), each obstacle's activation; ``out_near_clear`` and
     ``out_near_j``, of which the first m rows (m near pairs) are their clearance and J_d
-    (m, n); ``out_figures`` (2, 3) and ``out_levels`` (2, 4) of :func:`level_figures`;
-    ``out_saturated`` (n,), the
-    joints at a bound; ``out_counts`` (5,): saturation passes, joints at a bound, finite
-    bounds, 1 if :func:`closing_in`, 1 if qdot is finite; ``out_error`` (1,): the tip's
-    distance to the target on ``axes`` [m].
+    (m, n); ``out_saturated`` (n,), the joints at a bound; ``out_reals`` (7,): the (2, 3)
+    figures of :func:`level_figures`, then the tip's distance to the target on ``axes``
+    [m]; ``out_ints`` (13,): the (2, 4) levels of :func:`level_figures`, then the counts:
+    saturation passes, joints at a bound, finite bounds, 1 if :func:`closing_in`, 1 if
+    qdot is finite.
     """
+    lower_limit, upper_limit = joint_values[0], joint_values[1]
+    middle, band = joint_values[2], joint_values[3]
+    limited, locked = joint_flags[0], joint_flags[1]
+    critical, influence, safety = obstacle_values[0], obstacle_values[1], obstacle_values[2]
+    max_velocity, dt, limit_gain = constants[0], constants[1], constants[2]
+    smooth = constants[3] != 0.0
+    obstacle_gain, damper_gain = constants[4], constants[5]
+    guard = constants[6] != 0.0
+    pose_gain = constants[7]
+    out_figures = out_reals[:6].reshape((2, 3))
+    out_levels = out_ints[:8].reshape((2, 4))
     bounds = joint_bounds(q, lower_limit, upper_limit, middle, band, limited, locked,
                           max_velocity, dt, limit_gain, smooth)
     (eq_a, eq_b, eq_w, eq_off, in_c, in_lo, in_hi, in_off, near_clear, near_j,
@@ -1991,9 +2006,9 @@ def recursive_tick(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarr
     infeasible = closing_in(near_clear, near_j, near_obs, critical, qdot, dt)
     hand_out(qdot, bounds, alpha, saturated, near_clear, near_j, out_qdot, out_bounds,
              out_alpha, out_saturated, out_near_clear, out_near_j)
-    out_counts[0], out_counts[1], out_counts[2], out_counts[3] = passes, n_sat, finite, infeasible
-    out_counts[4] = all_finite(qdot)
-    out_error[0] = axes_distance(target_position, tip, axes)
+    out_ints[8], out_ints[9], out_ints[10], out_ints[11] = passes, n_sat, finite, infeasible
+    out_ints[12] = all_finite(qdot)
+    out_reals[6] = axes_distance(target_position, tip, axes)
 
 
 # ------------------------------------------------------------------ hierarchical QP

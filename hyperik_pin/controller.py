@@ -149,12 +149,15 @@ SETTING_CHOICES = {"joint_limit_activation": ("smooth", "binary"), "obstacle_com
 
 class _Workspace(NamedTuple):
     """Arrays the compiled tick writes and the controller reads in the same tick:
-    the near pairs' clearance (room,) and J_d (room, n), the levels' figures (2, 3) and
-    (2, 4), the counts (5,) and the tip error (1,) of
-    :func:`hyperik_pin._kernels.recursive_tick`."""
+    the near pairs' clearance (room,) and J_d (room, n), and the figures of
+    :func:`hyperik_pin._kernels.recursive_tick`, which it writes to ``reals`` (7,) and
+    ``ints`` (13,): the levels' figures (2, 3) and the tip error (1,), the levels (2, 4)
+    and the counts (5,), each also a view of its own."""
 
     near_clear: FloatArray
     near_j: FloatArray
+    reals: FloatArray
+    ints: np.ndarray
     figures: FloatArray
     levels: np.ndarray
     counts: np.ndarray
@@ -175,6 +178,10 @@ class _FixedInputs(NamedTuple):
     obstacles: tuple[Any, ...]
     axes: np.ndarray
     pose_gain: float
+    #: The same, packed for :func:`hyperik_pin._kernels.recursive_tick`: the joints'
+    #: values (4, n) and flags (2, n), the segments' support, the obstacles' values
+    #: (3, O) and the constants (8,).
+    packed: tuple[Any, ...]
 
 
 #: ``Controller._near`` when the last solve's near pairs are in the workspace.
@@ -506,7 +513,7 @@ class Controller:
         report. The same results as :meth:`build_problem` and ``solver.solve`` (tested),
         in one method: each call between the compiled ones costs a control tick of 30 µs
         about a percent."""
-        kin, s = self.kinematics, self.settings
+        kin = self.kinematics
         q = np.asarray(q, dtype=float)
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
@@ -517,16 +524,17 @@ class Controller:
         work = self._workspace(obs.size)
         solve_start = time.perf_counter()
         # (mypy does not count the arguments of the groups' unpacking)
-        recursive_tick(  # type: ignore[call-arg]
-            kin.q, *fixed.limits, obs, links, pairs.point_index, pairs.pair_link_points,
-            pairs.pair_normals, pairs.clearance, state.clearance, state.critical_link,
-            state.link_point, state.normal, kin.joint_jacobian, *fixed.obstacles,
-            bool(s.obstacle_guard), kin.tip_support, fixed.axes, kin.tip_position, target_pos,
-            target_vel, fixed.pose_gain, solver.variant == "exact", solver.weighted,
+        joint_values, joint_flags, support, obstacle_values, constants = fixed.packed
+        recursive_tick(
+            kin.q, joint_values, joint_flags, obs, links, pairs.point_index,
+            pairs.pair_link_points, pairs.pair_normals, pairs.clearance, state.clearance,
+            state.critical_link, state.link_point, state.normal, kin.joint_jacobian, support,
+            obstacle_values, kin.tip_support, fixed.axes, kin.tip_position, target_pos,
+            target_vel, constants, solver.variant == "exact", solver.weighted,
             solver.epsilon, solver.max_damping, solver.max_saturation_passes,
             solver.max_inequality_passes, solver.inequality_tolerance,
             solver.infeasible_tolerance, qdot, bounds, alpha, saturated, work.near_clear,
-            work.near_j, work.figures, work.levels, work.counts, work.error)
+            work.near_j, work.reals, work.ints)
         self._near = _NEAR_IN_WORKSPACE if obs.size else None
         self._near_of = (obs, links)
         counts = work.counts.tolist()
@@ -542,9 +550,10 @@ class Controller:
         work = self._work
         if work is None or work.near_clear.shape[0] < pairs:
             room = max(pairs, 2 * (0 if work is None else work.near_clear.shape[0]), 16)
+            reals, ints = np.empty(7), np.empty(13, dtype=np.int64)
             work = self._work = _Workspace(np.empty(room), np.empty((room, self.robot.nv)),
-                                           np.empty((2, 3)), np.empty((2, 4), dtype=np.int64),
-                                           np.empty(5, dtype=np.int64), np.empty(1))
+                                           reals, ints, reals[:6].reshape(2, 3),
+                                           ints[:8].reshape(2, 4), ints[8:], reals[6:])
         return work
 
     def _predicted(self) -> NearPairs | None:
@@ -576,6 +585,7 @@ class Controller:
         compiled = self.compiled_rows
         limits: tuple[Any, ...] = ()
         obstacles: tuple[Any, ...] = ()
+        packed: tuple[Any, ...] = ()
         if compiled:
             limited, lo_pos, hi_pos, mid, band, locked = joints._fixed
             limits = (lo_pos, hi_pos, mid, band, limited, locked, float(joints.max_velocity),
@@ -583,9 +593,15 @@ class Controller:
             obstacles = (self.robot.segments.support, task.critical_distance,
                          task.influence_distance, task.safety_distance, float(task.gain),
                          float(task.damper_gain))
+            constants = np.array([limits[6], limits[7], limits[8], float(limits[9]),
+                                  obstacles[4], obstacles[5],
+                                  float(bool(self.settings.obstacle_guard)), float(pose.gain)])
+            packed = (np.array([lo_pos, hi_pos, mid, band], dtype=float),
+                      np.array([limited, locked], dtype=np.bool_), obstacles[0],
+                      np.array(obstacles[1:4], dtype=float), constants)
         fixed = self._fixed = _FixedInputs(
             key, compiled, limits, obstacles, np.array(pose.position_axes, dtype=np.int64),
-            float(pose.gain))
+            float(pose.gain), packed)
         return fixed
 
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
