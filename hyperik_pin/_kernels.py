@@ -1253,7 +1253,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
         solved = False
         if small:  # exact's increment (_exact_increment) in the level's arrays: views of
             # one array, formed each pass (arrays bound in a branch of the loop and read
-            # in later passes made each pass twice as slow, measured)
+            # in later passes made each pass two to three times as slow, measured)
             rows_n = reduced if fast else _times_projector(a, p, diagonal)  # a N
             gap_w = held[:m_rows]
             delta_w = held[m_rows:m_rows + n]
@@ -1959,7 +1959,7 @@ def recursive_tick(q: np.ndarray, joint_values: np.ndarray, joint_flags: np.ndar
     ``Controller._clearance_infeasible`` on the result.
 
     The inputs that follow the tasks and settings come packed (each argument of a
-    compiled call costs about 0.1 µs, an array, or 35 ns, a number, measured; 52
+    compiled call costs about 0.1 µs, an array, or 35 ns, a number, measured; 53
     arguments took a 13-joint tick of 30 µs 2.8 µs): ``joint_values`` (4, n), the joint
     bounds' lower and upper limits, middle and band; ``joint_flags`` (2, n), limited and
     locked; ``obstacle_values`` (3, O), each obstacle's d_m, d_i and safety distance;
