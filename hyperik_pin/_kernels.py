@@ -654,6 +654,47 @@ def symmetric_eigen(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
 _UNSCALED_LOW, _UNSCALED_HIGH = 2.0 ** -200, 2.0 ** 200
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _rotate_rows(b: np.ndarray, ut: np.ndarray, norms: np.ndarray, turned: bool) -> bool:
+    """One-sided Jacobi rotations of the rows of ``b`` (m, n) until they are orthogonal
+    (Hestenes), the same rotations applied to the rows of ``ut`` (m, m); ``norms`` (m,)
+    gets the rows' squared norms (:func:`_free_dot` if ``turned``, else :func:`_dot`).
+    Returns whether a sweep found nothing to rotate within 40 sweeps (settled)."""
+    m, n = b.shape
+    tol = 2.220446049250313e-16 * m
+    for i in range(m):
+        norms[i] = _row_dot(b[i], b[i], turned)
+    for _ in range(40):
+        rotated = False
+        for i in range(m - 1):
+            bi, ui = b[i], ut[i]
+            for j in range(i + 1, m):
+                bj = b[j]
+                gamma = _row_dot(bi, bj, turned)
+                alpha, beta = norms[i], norms[j]
+                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for c in range(n):
+                    x, y = bi[c], bj[c]
+                    bi[c] = cs * x - sn * y
+                    bj[c] = sn * x + cs * y
+                uj = ut[j]
+                for r in range(m):
+                    x, y = ui[r], uj[r]
+                    ui[r] = cs * x - sn * y
+                    uj[r] = sn * x + cs * y
+                norms[i] = _row_dot(bi, bi, turned)
+                norms[j] = _row_dot(bj, bj, turned)
+        if not rotated:
+            return True
+    return False
+
+
 @njit(cache=True, error_model="numpy")
 def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Thin SVD of ``a`` (m, n), m <= n, by one-sided Jacobi rotations of its rows
@@ -692,39 +733,7 @@ def _jacobi_svd(a: np.ndarray, turned: bool) -> tuple[np.ndarray, np.ndarray, np
         ut = np.eye(m)
         b = scaled
     norms = np.empty(m)
-    tol = 2.220446049250313e-16 * m
-    settled = False
-    for i in range(m):
-        norms[i] = _row_dot(b[i], b[i], turned)
-    for _ in range(40):
-        rotated = False
-        for i in range(m - 1):
-            bi, ui = b[i], ut[i]
-            for j in range(i + 1, m):
-                bj = b[j]
-                gamma = _row_dot(bi, bj, turned)
-                alpha, beta = norms[i], norms[j]
-                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                cs = 1.0 / math.sqrt(1.0 + t * t)
-                sn = cs * t
-                for c in range(n):
-                    x, y = bi[c], bj[c]
-                    bi[c] = cs * x - sn * y
-                    bj[c] = sn * x + cs * y
-                uj = ut[j]
-                for r in range(m):
-                    x, y = ui[r], uj[r]
-                    ui[r] = cs * x - sn * y
-                    uj[r] = sn * x + cs * y
-                norms[i] = _row_dot(bi, bi, turned)
-                norms[j] = _row_dot(bj, bj, turned)
-        if not rotated:
-            settled = True
-            break
+    settled = _rotate_rows(b, ut, norms, turned)
     s = np.empty(m)
     for i in range(m):
         s[i] = math.sqrt(norms[i])
@@ -837,40 +846,7 @@ def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
             b[i, c] = a[i, c]
         for r in range(m):
             ut[i, r] = 1.0 if i == r else 0.0
-    tol = 2.220446049250313e-16 * m
-    settled = False
-    for i in range(m):
-        norms[i] = _dot(b[i], b[i])
-    for _ in range(40):
-        rotated = False
-        for i in range(m - 1):
-            bi, ui = b[i], ut[i]
-            for j in range(i + 1, m):
-                bj = b[j]
-                gamma = _dot(bi, bj)
-                alpha, beta = norms[i], norms[j]
-                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                cs = 1.0 / math.sqrt(1.0 + t * t)
-                sn = cs * t
-                for c in range(n):
-                    xc, yc = bi[c], bj[c]
-                    bi[c] = cs * xc - sn * yc
-                    bj[c] = sn * xc + cs * yc
-                uj = ut[j]
-                for r in range(m):
-                    xr, yr = ui[r], uj[r]
-                    ui[r] = cs * xr - sn * yr
-                    uj[r] = sn * xr + cs * yr
-                norms[i] = _dot(bi, bi)
-                norms[j] = _dot(bj, bj)
-        if not rotated:
-            settled = True
-            break
-    if not settled:
+    if not _rotate_rows(b, ut, norms, False):
         return 0, 0.0, 0.0, False
     for i in range(m):
         norms[i] = math.sqrt(norms[i])  # the singular values, in row order
