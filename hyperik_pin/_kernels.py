@@ -825,21 +825,22 @@ def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
                              max_damping: float, b: np.ndarray, ut: np.ndarray,
                              norms: np.ndarray, x: np.ndarray, vt: np.ndarray
                              ) -> tuple[int, float, float, bool]:
-    """:func:`damped_solve` of ``a`` (m, n), m <= :data:`JACOBI_ROWS`, into the caller's
+    """:func:`damped_solve` of ``a`` (m, n), m <= min(n, :data:`JACOBI_ROWS`), into the caller's
     ``x`` (n,), with the caller's work arrays ``b`` (m, n), ``ut`` (m, m) and ``norms``
     (m,): the same rotations, damping and sums as :func:`_jacobi_svd` (unturned),
     :func:`_damped_values` and :func:`damped_solve`, to the bit, without their dozen
     arrays (:func:`_level` solves a level of a few rows once a pass, up to tens of times
     a tick); V_rᵀ into the first rank rows of ``vt`` (m, n) unless it has no rows.
     Returns (rank, σ_min, λ, settled); not
-    settled (or entries beyond 2^±200, which :func:`_jacobi_svd` scales): nothing is
-    formed, the caller takes :func:`damped_solve`."""
+    settled (or more rows than columns, entries beyond 2^±200, which :func:`_jacobi_svd`
+    scales, or a non-finite singular value): the caller takes :func:`damped_solve`."""
     m, n = a.shape
     top = 0.0
     for i in range(m):
         for c in range(n):
             top = max(top, abs(a[i, c]))
-    if m == 0 or n == 0 or (0.0 < top < math.inf and not _UNSCALED_LOW < top < _UNSCALED_HIGH):
+    if (m == 0 or m > n  # (thin_svd calls LAPACK for more rows than columns)
+            or (0.0 < top < math.inf and not _UNSCALED_LOW < top < _UNSCALED_HIGH)):
         return 0, 0.0, 0.0, False
     for i in range(m):
         for c in range(n):
@@ -850,6 +851,8 @@ def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
         return 0, 0.0, 0.0, False
     for i in range(m):
         norms[i] = math.sqrt(norms[i])  # the singular values, in row order
+        if not math.isfinite(norms[i]):  # (a NaN row of one: damped_solve's NaN σ_min)
+            return 0, 0.0, 0.0, False
     # descending, ties in row order (np.argsort's for these sizes): a selection by rank
     largest = -1.0
     for i in range(m):
@@ -943,18 +946,14 @@ def _shared_projector(rows: np.ndarray, share: np.ndarray, proj: np.ndarray,
     basis = np.empty((k, n))
     kept = np.empty(k)
     u = np.empty(n)
-    d = np.empty(k)
     count = 0
     for row in order:
         for c in range(n):
             u[c] = rows[row, c]
-        for _ in range(2):  # classical Gram-Schmidt, twice: the dots independent
-            for e in range(count):
-                d[e] = _free_dot(basis[e], u)
-            for e in range(count):
-                de = d[e]
-                for c in range(n):
-                    u[c] -= de * basis[e, c]
+        for e in range(count):
+            d = _dot(basis[e], u)
+            for c in range(n):
+                u[c] -= d * basis[e, c]
         norm = math.sqrt(_dot(u, u))
         if norm <= max(1e-7 * math.sqrt(_dot(rows[row], rows[row])), ABSOLUTE_RANK_TOLERANCE):
             continue
@@ -1162,11 +1161,11 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     dense = not diagonal
     # exact's level of a few rows: its passes solve in one array (_small_damped_solve_into)
     m_rows = a.shape[0]
-    small = exact and m_rows <= JACOBI_ROWS and m_rows * n <= SMALL_PRODUCT
+    small = exact and m_rows <= min(n, JACOBI_ROWS) and m_rows * n <= SMALL_PRODUCT
     k_w = 2 * m_rows + n
     k_v = k_w + m_rows * m_rows + m_rows * n  # then V_rᵀ if the level passes a projector
     held = (np.empty(k_v + (m_rows * n if passes_projector else 0)) if small
-            else candidate)
+            else candidate)  # (not small: bound to an array of its type, never read)
     inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows

@@ -523,7 +523,6 @@ class Controller:
         qdot, bounds, alpha, saturated = self._outputs.take()
         work = self._workspace(obs.size)
         solve_start = time.perf_counter()
-        # (mypy does not count the arguments of the groups' unpacking)
         joint_values, joint_flags, support, obstacle_values, constants = fixed.packed
         recursive_tick(
             kin.q, joint_values, joint_flags, obs, links, pairs.point_index,

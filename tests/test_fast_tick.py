@@ -1132,7 +1132,8 @@ def test_small_damped_solve_in_place_is_damped_solve_to_the_bit(seed: int) -> No
     (``_small_damped_solve_into``): the same x, rank, σ_min, λ and V_rᵀ as ``damped_solve``,
     to the bit, on rows up to JACOBI_ROWS (graded, dependent, zero, near the damping zone and
     the rank tolerance), whatever the work arrays held before; rows of 1e±250 (which the
-    rotations scale) and non-finite rows are not solved there: the caller takes
+    rotations scale), non-finite rows and more rows than columns (where thin_svd calls
+    LAPACK, whose thin SVD has min(m, n) values) are not solved there: the caller takes
     ``damped_solve``."""
     from hyperik_pin._kernels import JACOBI_ROWS, _small_damped_solve_into, damped_solve
 
@@ -1162,10 +1163,12 @@ def test_small_damped_solve_in_place_is_damped_solve_to_the_bit(seed: int) -> No
         if vt.shape[0]:
             np.testing.assert_array_equal(vt[:rank], want[4])
     a = rng.normal(size=(2, 10))
-    for bad in (1e250 * a, np.where(np.arange(10) == 3, np.nan, a)):
-        assert not _small_damped_solve_into(bad, np.ones(2), epsilon, max_damping,
-                                            np.empty((2, 10)), np.empty((2, 2)), np.empty(2),
-                                            np.empty(10), np.empty((2, 10)))[3]
+    for bad in (1e250 * a, np.where(np.arange(10) == 3, np.nan, a), a[:1] * np.nan,
+                np.array([[1.0], [2.0]]), np.eye(3)[:, :2]):  # more rows than columns
+        m, n = bad.shape
+        assert not _small_damped_solve_into(bad, np.ones(m), epsilon, max_damping,
+                                            np.empty((m, n)), np.empty((m, m)), np.empty(m),
+                                            np.empty(n), np.empty((m, n)))[3]
 
 
 def test_measured_state_codes() -> None:
