@@ -765,14 +765,23 @@ def thin_svd(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.linalg.svd(a, full_matrices=False)
 
 
+@njit(cache=True, inline="always")
+def _damping(sigma_min: float, sigma_max: float, epsilon: float, max_damping: float
+             ) -> tuple[float, float]:
+    """(λ², the singular value at or below which the inverse drops a direction) of
+    singular values from ``sigma_min`` to ``sigma_max``: λ rises from 0 at σ_min = ε to
+    ``max_damping`` at 0."""
+    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
+    return lam2, max(RANK_TOLERANCE * sigma_max, ABSOLUTE_RANK_TOLERANCE)
+
+
 @njit(cache=True)
 def _damped_values(s: np.ndarray, epsilon: float, max_damping: float
                    ) -> tuple[np.ndarray, int, float, float]:
     """The damping of :func:`damped_inverse` from the singular values ``s`` (descending):
     (``s / (s² + λ²)``, zero from the rank on; rank; σ_min; λ)."""
     sigma_min = s[s.shape[0] - 1]
-    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
-    tiny = max(RANK_TOLERANCE * s[0], ABSOLUTE_RANK_TOLERANCE)
+    lam2, tiny = _damping(sigma_min, s[0], epsilon, max_damping)
     rank = 0
     while rank < s.shape[0] and s[rank] > tiny:  # a prefix: LAPACK sorts s descending
         rank += 1
@@ -853,16 +862,12 @@ def _small_damped_solve_into(a: np.ndarray, rhs: np.ndarray, epsilon: float,
         norms[i] = math.sqrt(norms[i])  # the singular values, in row order
         if not math.isfinite(norms[i]):  # (a NaN row of one: damped_solve's NaN σ_min)
             return 0, 0.0, 0.0, False
-    # descending, ties in row order (np.argsort's for these sizes): a selection by rank
-    largest = -1.0
+    largest, sigma_min = -1.0, math.inf
     for i in range(m):
         largest = max(largest, norms[i])
-    smallest = math.inf
-    for i in range(m):
-        smallest = min(smallest, norms[i])
-    sigma_min = smallest
-    lam2 = max_damping ** 2 * (1.0 - (sigma_min / epsilon) ** 2) if sigma_min < epsilon else 0.0
-    tiny = max(RANK_TOLERANCE * largest, ABSOLUTE_RANK_TOLERANCE)
+        sigma_min = min(sigma_min, norms[i])
+    lam2, tiny = _damping(sigma_min, largest, epsilon, max_damping)
+    # the values descending, ties in row order (np.argsort's for these sizes)
     for c in range(n):
         x[c] = 0.0
     rank = 0
@@ -997,8 +1002,9 @@ def _times_projector(a: np.ndarray, proj: np.ndarray, diagonal: bool) -> np.ndar
 def _exact_increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, ap: np.ndarray,
                      epsilon: float, max_damping: float
                      ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
-    """``exact``'s increment from ``qdot`` by the inverse of ``ap``, the level's rows in
-    its null space: :func:`_increment`'s result."""
+    """``exact``'s increment of a level (``RecursiveSolver.solve``) from ``qdot`` by the
+    damped inverse of ``ap``, the level's rows ``a`` in its null space: (delta, rank,
+    σ_min, λ, V_rᵀ, ``ap``)."""
     rate = _mv(a, qdot)
     gap = np.empty(b.shape[0])
     for i in range(b.shape[0]):
@@ -1008,45 +1014,11 @@ def _exact_increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, ap: np.ndar
 
 
 @njit(cache=True)
-def _increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, exact: bool,
-               epsilon: float, max_damping: float, diagonal: bool
-               ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
-    """One level's increment (``RecursiveSolver.solve``): (delta, rank, σ_min, λ, V_rᵀ,
-    the rows the inverse was formed of: ``a N`` for ``exact``, ``a`` for ``successive``).
-    ``diagonal``: ``proj`` is diagonal (the joint bounds' own, :func:`solve_stack`)."""
-    if exact:
-        return _exact_increment(a, b, qdot, _times_projector(a, proj, diagonal), epsilon,
-                                max_damping)
-    x, rank, smin, damp, basis = damped_solve(a, b, epsilon, max_damping)
-    return _mv(proj, x), rank, smin, damp, basis, a
-
-
-@njit(cache=True)
-def _reduced_increment(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
-                       reduced: np.ndarray, basis: np.ndarray, exact: bool, epsilon: float,
-                       max_damping: float
-                       ) -> tuple[np.ndarray, int, float, float, np.ndarray, np.ndarray]:
-    """:func:`_increment` in the null space ``N - QᵀQ`` of :func:`_level`'s dense
-    saturation, not formed (Q: ``basis``, k x n): ``exact`` inverts ``reduced``,
-    ``a (N - QᵀQ)`` as the level keeps it; ``successive`` projects ``a^# b`` as
-    ``N x - Qᵀ (Q x)``."""
-    if exact:
-        return _exact_increment(a, b, qdot, reduced, epsilon, max_damping)
-    x, rank, smin, damp, vt = damped_solve(a, b, epsilon, max_damping)
-    delta = _mv(proj, x)
-    for k in range(basis.shape[0]):
-        d = _dot(basis[k], x)
-        for c in range(delta.shape[0]):
-            delta[c] -= d * basis[k, c]
-    return delta, rank, smin, damp, vt, a
-
-
-@njit(cache=True)
 def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, proj: np.ndarray,
                       weights: np.ndarray, exact: bool, weighted: bool, epsilon: float,
                       diagonal: bool) -> np.ndarray:
     """The projector a level passes below (``RecursiveSolver.solve``), from its rows
-    ``a``, the rows its inverse was formed of and their V_rᵀ (:func:`_increment`), and
+    ``a``, the rows its inverse was formed of and their V_rᵀ (:func:`_exact_increment`), and
     the projector it was solved in (``diagonal``: a diagonal one)."""
     n = proj.shape[1]
     m = weights.shape[0]
@@ -1167,6 +1139,12 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
     held = (np.empty(k_v + (m_rows * n if passes_projector else 0)) if small
             else candidate)  # (not small: bound to an array of its type, never read)
     inverted = a  # the increment's inverted rows (a N for exact), the first pass's kept
+    # successive's a^# b does not change with the passes (each projects it in its null
+    # space): solved once
+    if exact:
+        x_s, rank, smin, damp, vt = candidate, 0, 0.0, 0.0, a
+    else:
+        x_s, rank, smin, damp, vt = damped_solve(a, b, epsilon, max_damping)
     taken = 0  # saturated rows taken into the basis (added or dropped as zero)
     count = 0  # basis rows
     top = 0.0
@@ -1225,34 +1203,37 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray, low
                 start[i] = qdot[i] + move[i]
             p = _minus(p, _mm(sat_inv, sp))
         fast = n_sat > 0 and dense  # this pass in N - QᵀQ, not formed
-        solved = False
-        if small:  # exact's increment (_exact_increment) in the level's arrays: views of
-            # one array, formed each pass (arrays bound in a branch of the loop and read
-            # in later passes made each pass two to three times as slow, measured)
-            rows_n = reduced if fast else _times_projector(a, p, diagonal)  # a N
-            gap_w = held[:m_rows]
-            delta_w = held[m_rows:m_rows + n]
-            norms_w = held[m_rows + n:k_w]
-            ut_w = held[k_w:k_w + m_rows * m_rows].reshape((m_rows, m_rows))
-            b_w = held[k_w + m_rows * m_rows:k_v].reshape((m_rows, n))
-            vt_w = held[k_v:].reshape((m_rows if passes_projector else 0, n))
-            for i in range(m_rows):
-                total = 0.0  # (a start)_i as _mv sums it
-                for c in range(n):
-                    total += a[i, c] * start[c]
-                gap_w[i] = b[i] - total
-            rank, smin, damp, solved = _small_damped_solve_into(
-                rows_n, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w, vt_w)
-            if solved:
-                delta, vt, inverted = delta_w, vt_w[:rank], rows_n
-        if solved:
-            pass
-        elif fast:
-            delta, rank, smin, damp, vt, inverted = _reduced_increment(
-                a, b, start, proj, reduced, basis[:count], exact, epsilon, max_damping)
+        if not exact:  # successive: N x, or N x - Qᵀ (Q x) in the dense saturation
+            delta = _mv(proj if fast else p, x_s)
+            if fast:
+                for k in range(count):
+                    d = _dot(basis[k], x_s)
+                    for c in range(n):
+                        delta[c] -= d * basis[k, c]
         else:
-            delta, rank, smin, damp, vt, inverted = _increment(a, b, start, p, exact, epsilon,
-                                                               max_damping, diagonal)
+            ap = reduced if fast else _times_projector(a, p, diagonal)  # a N
+            solved = False
+            if small:  # in the level's arrays: views of one array, formed each pass
+                # (arrays bound in a branch of the loop and read in later passes made
+                # each pass about three times as slow, measured)
+                gap_w = held[:m_rows]
+                delta_w = held[m_rows:m_rows + n]
+                norms_w = held[m_rows + n:k_w]
+                ut_w = held[k_w:k_w + m_rows * m_rows].reshape((m_rows, m_rows))
+                b_w = held[k_w + m_rows * m_rows:k_v].reshape((m_rows, n))
+                vt_w = held[k_v:].reshape((m_rows if passes_projector else 0, n))
+                for i in range(m_rows):
+                    total = 0.0  # (a start)_i as _mv sums it
+                    for c in range(n):
+                        total += a[i, c] * start[c]
+                    gap_w[i] = b[i] - total
+                rank, smin, damp, solved = _small_damped_solve_into(
+                    ap, gap_w, epsilon, max_damping, b_w, ut_w, norms_w, delta_w, vt_w)
+                if solved:
+                    delta, vt, inverted = delta_w, vt_w[:rank], ap
+            if not solved:
+                delta, rank, smin, damp, vt, inverted = _exact_increment(
+                    a, b, start, ap, epsilon, max_damping)
         worst, worst_over = 0, -np.inf  # np.argmax: the first maximum, a NaN first of all
         size = 1.0  # max(1, |candidate|), NaN left out
         for i in range(n):
@@ -1934,7 +1915,7 @@ def recursive_tick(q: np.ndarray, joint_values: np.ndarray, joint_flags: np.ndar
     ``Controller._clearance_infeasible`` on the result.
 
     The inputs that follow the tasks and settings come packed (each argument of a
-    compiled call costs about 0.1 µs, an array, or 35 ns, a number, measured; 53
+    compiled call costs about 80 ns, an array, or 10-15 ns, a number, measured; 53
     arguments took a 13-joint tick of 30 µs 2.8 µs): ``joint_values`` (4, n), the joint
     bounds' lower and upper limits, middle and band; ``joint_flags`` (2, n), limited and
     locked; ``obstacle_values`` (3, O), each obstacle's d_m, d_i and safety distance;

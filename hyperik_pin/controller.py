@@ -592,12 +592,13 @@ class Controller:
             obstacles = (self.robot.segments.support, task.critical_distance,
                          task.influence_distance, task.safety_distance, float(task.gain),
                          float(task.damper_gain))
-            constants = np.array([limits[6], limits[7], limits[8], float(limits[9]),
-                                  obstacles[4], obstacles[5],
-                                  float(bool(self.settings.obstacle_guard)), float(pose.gain)])
+            constants = np.array([joints.max_velocity, self.settings.dt, joints.gain,
+                                  joints.activation == "smooth", task.gain, task.damper_gain,
+                                  bool(self.settings.obstacle_guard), pose.gain], dtype=float)
             packed = (np.array([lo_pos, hi_pos, mid, band], dtype=float),
-                      np.array([limited, locked], dtype=np.bool_), obstacles[0],
-                      np.array(obstacles[1:4], dtype=float), constants)
+                      np.array([limited, locked], dtype=np.bool_), self.robot.segments.support,
+                      np.array([task.critical_distance, task.influence_distance,
+                                task.safety_distance], dtype=float), constants)
         fixed = self._fixed = _FixedInputs(
             key, compiled, limits, obstacles, np.array(pose.position_axes, dtype=np.int64),
             float(pose.gain), packed)
