@@ -435,6 +435,43 @@ def test_many_joints_saturated_below_a_level_equal_the_numpy_levels(method: str,
         assert a.residual == pytest.approx(b.residual, abs=1e-9)
 
 
+@pytest.mark.parametrize("case", ["two directions left", "lapack rows"])
+def test_a_level_in_a_factored_projector_equals_the_numpy_levels(case: str) -> None:
+    """``exact`` passes the last level the projector of the level above it factored
+    (diagonal less V_rᵀᵀ V_r, never formed: ``_level``). Stacks where that matters: a top
+    level that leaves two directions (a third saturated joint of the tip then lies in the
+    span of the first two, and the level takes the dense projector for the truncated
+    inverse), and one of 50 rows on 56 joints (LAPACK's SVD above 48 rows); both with a
+    joint fixed by its bounds, so the diagonal has a zero. The compiled solve gives the
+    numpy levels' qdot (the dense projector every pass) and reports, to 1e-9."""
+    from hyperik_pin import Level, get_solver
+
+    past_rank = 0
+    for seed in range(30 if case == "two directions left" else 4):
+        rng = np.random.default_rng(73_000 + seed)
+        n = int(rng.integers(6, 11)) if case == "two directions left" else 56
+        m = n - 3 if case == "two directions left" else 50  # n - 1 free joints
+        top = rng.normal(size=(m, n))
+        levels = (Level.from_equalities("escape", top, 0.2 * rng.normal(size=m)),
+                  Level.from_equalities("tip", rng.normal(size=(2, n)),
+                                        100.0 * rng.normal(size=2)))
+        bound = rng.uniform(0.05, 0.5, n)
+        lower, upper = -bound, bound.copy()
+        lower[1] = 0.1 * bound[1]  # joint 1 held at its lower bound: the diagonal's zero
+        problem = StackProblem(lower, upper, levels, tuple(f"j{i}" for i in range(n)),
+                               np.zeros(n))
+        got = get_solver("exact").solve(problem)
+        want = REFERENCE_SOLVERS["exact"]().solve(problem)
+        np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(got.saturated, want.saturated)
+        for a, b in zip(got.levels, want.levels, strict=True):
+            assert (a.rank, a.status) == (b.rank, b.status)
+            assert abs(a.iterations - b.iterations) <= 1
+            assert a.residual == pytest.approx(b.residual, abs=1e-9)
+        past_rank += got.levels[0].iterations >= 5  # the tip saturated three joints or more
+    assert case != "two directions left" or past_rank >= 5
+
+
 @pytest.mark.parametrize("method", ["exact", "successive"])
 def test_saturated_rows_dependent_on_earlier_ones_equal_the_numpy_level(method: str) -> None:
     """A level solved in a dense projector of rank 2 (a level above took all but two
@@ -456,12 +493,13 @@ def test_saturated_rows_dependent_on_earlier_ones_equal_the_numpy_level(method: 
         bound = rng.uniform(0.05, 1.0, n)
         qdot = rng.uniform(-0.5, 0.5, n) * bound
         weights = np.ones(3)
-        got = _level(a, b, qdot, proj, -bound, bound, weights, method == "exact", False,
-                     reference.epsilon, reference.max_damping, 64, True, False)
+        got = _level(a, b, qdot, proj, np.zeros((0, n)), -bound, bound, weights,
+                     method == "exact", False, reference.epsilon, reference.max_damping, 64,
+                     True, False, False)
         want_qdot, want_proj, _, used = reference._level(a, b, qdot, proj, -bound, bound,
                                                          weights)
         dependent += used > 3  # a third joint saturated
-        assert got[5] == used
+        assert got[6] == used
         np.testing.assert_allclose(got[0], want_qdot, rtol=0, atol=1e-9)
         np.testing.assert_allclose(got[1], want_proj, rtol=0, atol=1e-9)
     assert dependent >= 5
