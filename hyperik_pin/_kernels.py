@@ -134,10 +134,18 @@ def _sphere_pairs_into(centers: np.ndarray, radii: np.ndarray, link_radius: np.n
                     j += 1
         critical[s] = j
         infl = influence[s]
-        # a far sphere's pairs with points are its minimum's ties: from j on, when no pair
-        # is excluded or NaN (j is then the first of them)
-        first_marked = j if not (any_excluded or nan_seen or lowest < infl) else 0
-        for i in range(first_marked, n_l):
+        if not (any_excluded or nan_seen or lowest < infl):
+            # a far sphere's pairs with points are its minimum's ties: j, the first of
+            # them, and any equal one after it (none if the minimum is inf)
+            for i in range(j, n_l if lowest < math.inf else j):
+                if clear[s, i] <= lowest:
+                    index[s, i] = m
+                    if m < room:
+                        _pair_points(s, i, m, centers, radii, link_radius, a, v, inv_vv,
+                                     rows, links, normals, link_points, sphere_points)
+                    m += 1
+            continue
+        for i in range(n_l):
             d = clear[s, i]
             if excluded[s, i] or not (d < infl or (d <= lowest and d < math.inf)):
                 continue
