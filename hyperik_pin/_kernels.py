@@ -369,6 +369,33 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
     return total
 
 
+@njit(cache=True)
+def _dots_into(rows: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[i] = _dot(rows[i], x)`` for every row of ``rows`` (p, n), to the bit (each row
+    summed in order), four rows at a time: one sum in order is a chain of dependent
+    additions (about four cycles each), four are independent. Measured on the
+    200-joint, 100-sphere solve's inequality rows: see :func:`solve_recursive`."""
+    p, n = rows.shape
+    i = 0
+    while i + 4 <= p:
+        t0 = t1 = t2 = t3 = 0.0
+        for c in range(n):
+            xc = x[c]
+            t0 += rows[i, c] * xc
+            t1 += rows[i + 1, c] * xc
+            t2 += rows[i + 2, c] * xc
+            t3 += rows[i + 3, c] * xc
+        out[i], out[i + 1], out[i + 2], out[i + 3] = t0, t1, t2, t3
+        i += 4
+    while i < p:
+        total = 0.0
+        for c in range(n):
+            total += rows[i, c] * x[c]
+        out[i] = total
+        i += 1
+    return out
+
+
 @njit(cache=True, fastmath={"reassoc"})
 def _free_dot(x: np.ndarray, y: np.ndarray) -> float:
     """:func:`_dot` summed in whatever order the compiler likes (reassociation only: NaN and
@@ -1051,13 +1078,15 @@ def _times_factored(a: np.ndarray, proj: np.ndarray, basis: np.ndarray) -> np.nd
     dense projector costs r n² to form and m n² to apply."""
     m, n = a.shape
     out = np.empty((m, n))
+    d = np.empty(basis.shape[0])
     for i in range(m):
         for c in range(n):
             out[i, c] = a[i, c] * proj[c, c]
+        _dots_into(basis, a[i], d)
         for k in range(basis.shape[0]):
-            d = _dot(a[i], basis[k])
+            dk = d[k]
             for c in range(n):
-                out[i, c] -= d * basis[k, c]
+                out[i, c] -= dk * basis[k, c]
     return out
 
 
@@ -1807,6 +1836,7 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
     eq_a = weighted_a
     eq_b = weighted_b
     n_in = in_c.shape[0]
+    rates = np.empty(n_in)  # the inequality rows' rates C qdot
     active = np.zeros(n_in, dtype=np.bool_)
     values = np.zeros(n_in)
     passes = 0
@@ -1842,8 +1872,9 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
             lo, hi = in_off[k], in_off[k + 1]
             if hi == lo:
                 continue
+            _dots_into(in_c[lo:hi], qdot, rates[lo:hi])
             for i in range(lo, hi):
-                rate = _dot(in_c[i], qdot)
+                rate = rates[i]
                 below, above = in_lo[i] - rate, rate - in_hi[i]
                 if not active[i] and max(below, above) > inequality_tolerance:
                     active[i] = True
@@ -1858,13 +1889,15 @@ def solve_recursive(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off
     residual = np.zeros(n_levels)
     target_norm = np.zeros(n_levels)
     slack = np.zeros(n_levels)
+    eq_rates = _dots_into(eq_a, qdot, np.empty(eq_a.shape[0]))
+    _dots_into(in_c, qdot, rates)
     for k in range(n_levels):
         for i in range(eq_off[k], eq_off[k + 1]):
-            gap = _dot(eq_a[i], qdot) - eq_b[i]
+            gap = eq_rates[i] - eq_b[i]
             residual[k] += gap * gap
             target_norm[k] += eq_b[i] * eq_b[i]
         for i in range(in_off[k], in_off[k + 1]):
-            rate = _dot(in_c[i], qdot)
+            rate = rates[i]
             excess = max(0.0, max(in_lo[i] - rate, rate - in_hi[i]))
             slack[k] += excess * excess
         residual[k] = math.sqrt(residual[k])
@@ -1894,11 +1927,15 @@ def closing_in(clearance: np.ndarray, jacobians: np.ndarray, obstacles: np.ndarr
     near pair ``r`` (clearance (m,), J_d (m, n), obstacle (m,)) is below its obstacle's d_m
     (``critical`` (O,)) and still closing in, :math:`\dot d = J_d \dot q < -10^{-9}`, or
     the step takes it through the surface, :math:`d + \dot d\,dt < 0`."""
-    for r in range(clearance.shape[0]):
-        rate = _dot(jacobians[r], qdot)
-        if ((clearance[r] < critical[obstacles[r]] and rate < -1e-9)
-                or clearance[r] + rate * dt < 0.0):
-            return True
+    rates = np.empty(4)
+    for first in range(0, clearance.shape[0], 4):  # four rows' rates at a time
+        last = min(first + 4, clearance.shape[0])
+        _dots_into(jacobians[first:last], qdot, rates)
+        for r in range(first, last):
+            rate = rates[r - first]
+            if ((clearance[r] < critical[obstacles[r]] and rate < -1e-9)
+                    or clearance[r] + rate * dt < 0.0):
+                return True
     return False
 
 
