@@ -373,8 +373,9 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
 def _dots_into(rows: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
     """``out[i] = _dot(rows[i], x)`` for every row of ``rows`` (p, n), to the bit (each row
     summed in order), four rows at a time: one sum in order is a chain of dependent
-    additions (about four cycles each), four are independent. Measured on the
-    200-joint, 100-sphere solve's inequality rows: see :func:`solve_recursive`."""
+    additions (about four cycles each), four are independent. On the latency
+    benchmark's captured 200-joint, 100-sphere solves (90-120 damper rows), used for the
+    inequality rows' rates and the residuals, new / old 0.741 (91 against 123 µs)."""
     p, n = rows.shape
     i = 0
     while i + 4 <= p:
