@@ -1369,8 +1369,8 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
     out = np.empty(n)
     for i in range(n):
         out[i] = qdot[i] + scale * (candidate[i] - qdot[i])
-    if not passes_projector:
-        return out, proj, factors, rank, smin, damp, used
+    if not passes_projector:  # proj is the dense one if the truncated inverse formed it
+        return out, proj, factors if factored else factors[:0], rank, smin, damp, used
     if factor and exact and diagonal and not _shares(weights, weighted, epsilon)[1]:
         # p is the last pass's diagonal, and vt's rows lie in its range: passed so, their
         # columns of p's zeros zeroed (they are, but for LAPACK's rounding)

@@ -472,6 +472,34 @@ def test_a_level_in_a_factored_projector_equals_the_numpy_levels(case: str) -> N
     assert case != "two directions left" or past_rank >= 5
 
 
+def test_a_factored_projector_comes_back_as_one_projector() -> None:
+    """``_level`` returns the projector it was solved in, (diagonal, factors) or dense:
+    after the truncated inverse's passes formed the dense one, it comes back with no
+    factors (the pair would read as the dense one less the factors' part once more)."""
+    from hyperik_pin._kernels import _factored_dense, _level
+
+    fell_back = 0
+    for seed in range(60):
+        rng = np.random.default_rng(74_000 + seed)
+        n = int(rng.integers(6, 11))
+        m = n - 3  # three directions left: the tip's fourth saturated joint falls back
+        top = rng.normal(size=(m, n))
+        upper = rng.uniform(0.05, 0.5, n)
+        first = _level(top, 0.2 * rng.normal(size=m), np.zeros(n), np.eye(n),
+                       np.zeros((0, n)), -upper, upper, np.ones(m), True, False, 0.02, 0.02,
+                       64, True, True, True)
+        assert first[2].shape[0] > 0  # passed factored
+        want = _factored_dense(first[1], first[2])
+        last = _level(rng.normal(size=(2, n)), 100.0 * rng.normal(size=2), first[0],
+                      first[1], first[2], -upper, upper, np.ones(2), True, False, 0.02, 0.02,
+                      64, False, False, False)
+        dense = last[2].shape[0] == 0
+        fell_back += dense
+        got = last[1] if dense else _factored_dense(last[1], last[2])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert fell_back >= 10
+
+
 @pytest.mark.parametrize("method", ["exact", "successive"])
 def test_saturated_rows_dependent_on_earlier_ones_equal_the_numpy_level(method: str) -> None:
     """A level solved in a dense projector of rank 2 (a level above took all but two
