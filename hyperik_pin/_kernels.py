@@ -1065,11 +1065,12 @@ def _shares(weights: np.ndarray, weighted: bool, epsilon: float) -> tuple[np.nda
 
 
 @njit(cache=True)
-def _factored_dense(proj: np.ndarray, basis: np.ndarray) -> np.ndarray:
-    """The projector ``proj - basisᵀ basis`` (n, n) that :func:`_level` passes factored:
-    ``proj`` diagonal, ``basis`` (r, n) its V_rᵀ; formed as :func:`_passed_projector`
-    forms it, to the bit."""
-    return _minus(proj, _at_b(basis, _times_projector(basis, proj, True)))
+def _less_basis(proj: np.ndarray, basis: np.ndarray, diagonal: bool) -> np.ndarray:
+    """``proj - basisᵀ (basis proj)`` (n, n): the projector an unweighted ``exact`` level
+    passes (:func:`_passed_projector`), ``basis`` (r, n) its V_rᵀ; for a ``diagonal``
+    ``proj`` whose zeros are zero columns of ``basis``, the whole of the projector that
+    :func:`_level` passes factored as (``proj``, ``basis``)."""
+    return _minus(proj, _at_b(basis, _times_projector(basis, proj, diagonal)))
 
 
 @njit(cache=True)
@@ -1118,9 +1119,8 @@ def _passed_projector(a: np.ndarray, inverted: np.ndarray, basis: np.ndarray, pr
         if partial:  # the rows of diag(h)⁻¹ a N from a N, formed already
             rows, on = _unweighted_rows(inverted, weights)
             removed = _shared_projector(rows, share[on], proj, diagonal)
-        else:
-            removed = _at_b(basis, _times_projector(basis, proj, diagonal))
-        return _minus(proj, removed)
+            return _minus(proj, removed)
+        return _less_basis(proj, basis, diagonal)
     if partial:  # N (I - W), W the weighted projector of the rows on their own
         identity = np.eye(n)
         rows, on = _unweighted_rows(a, weights)
@@ -1221,7 +1221,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
     n = qdot.shape[0]
     factored = factors.shape[0] > 0 and not diagonal
     if factored and passes_projector:  # formed for the level's own projector below
-        proj, factored = _factored_dense(proj, factors), False
+        proj, factored = _less_basis(proj, factors, True), False
     sat_rows = np.empty(n, dtype=np.int64)
     sat_values = np.empty(n)
     n_sat = 0
@@ -1294,7 +1294,7 @@ def _level(a: np.ndarray, b: np.ndarray, qdot: np.ndarray, proj: np.ndarray,
                     start[i] = qdot[i] + move[i]
         if n_sat and not diagonal and not dense:
             if factored:  # the truncated inverse's passes take the dense projector
-                proj, factored = _factored_dense(proj, factors), False
+                proj, factored = _less_basis(proj, factors, True), False
                 p = proj
             sp = np.empty((n_sat, n))
             gap = np.empty(n_sat)
@@ -1411,24 +1411,22 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
     smins = np.zeros(n_levels)
     damps = np.zeros(n_levels)
     passes = 0
-    last = -1  # the last level with rows: no level below it reads its projector
+    # the last level with rows (no level below it reads its projector) and the one with
+    # rows above it (it passes its projector factored: _level)
+    last = above_last = -1
     for k in range(n_levels):
         if offsets[k + 1] > offsets[k]:
-            last = k
+            above_last, last = last, k
     diagonal = True  # the bounds' projector, until a level passes its own
     factors = np.zeros((0, n))
     for k in range(n_levels):
         lo, hi = offsets[k], offsets[k + 1]
         if hi == lo:
             continue
-        # the level above the last passes its projector factored (_level)
-        factor = k < last
-        for j in range(k + 1, last):
-            factor = factor and offsets[j + 1] == offsets[j]
         qdot, proj, factors, rank, smin, damp, used = _level(
             np.ascontiguousarray(a[lo:hi]), b[lo:hi], qdot, proj, factors, lower, upper,
             weights[lo:hi], exact, weighted, epsilon, max_damping, max_passes, k < last,
-            diagonal, factor)
+            diagonal, k == above_last)
         diagonal = False
         ranks[k], smins[k], damps[k] = rank, smin, damp
         passes += used
@@ -1928,15 +1926,11 @@ def closing_in(clearance: np.ndarray, jacobians: np.ndarray, obstacles: np.ndarr
     near pair ``r`` (clearance (m,), J_d (m, n), obstacle (m,)) is below its obstacle's d_m
     (``critical`` (O,)) and still closing in, :math:`\dot d = J_d \dot q < -10^{-9}`, or
     the step takes it through the surface, :math:`d + \dot d\,dt < 0`."""
-    rates = np.empty(4)
-    for first in range(0, clearance.shape[0], 4):  # four rows' rates at a time
-        last = min(first + 4, clearance.shape[0])
-        _dots_into(jacobians[first:last], qdot, rates)
-        for r in range(first, last):
-            rate = rates[r - first]
-            if ((clearance[r] < critical[obstacles[r]] and rate < -1e-9)
-                    or clearance[r] + rate * dt < 0.0):
-                return True
+    rates = _dots_into(jacobians, qdot, np.empty(clearance.shape[0]))
+    for r in range(clearance.shape[0]):
+        if ((clearance[r] < critical[obstacles[r]] and rates[r] < -1e-9)
+                or clearance[r] + rates[r] * dt < 0.0):
+            return True
     return False
 
 

@@ -476,7 +476,7 @@ def test_a_factored_projector_comes_back_as_one_projector() -> None:
     """``_level`` returns the projector it was solved in, (diagonal, factors) or dense:
     after the truncated inverse's passes formed the dense one, it comes back with no
     factors (the pair would read as the dense one less the factors' part once more)."""
-    from hyperik_pin._kernels import _factored_dense, _level
+    from hyperik_pin._kernels import _less_basis, _level
 
     fell_back = 0
     for seed in range(60):
@@ -489,13 +489,13 @@ def test_a_factored_projector_comes_back_as_one_projector() -> None:
                        np.zeros((0, n)), -upper, upper, np.ones(m), True, False, 0.02, 0.02,
                        64, True, True, True)
         assert first[2].shape[0] > 0  # passed factored
-        want = _factored_dense(first[1], first[2])
+        want = _less_basis(first[1], first[2], True)
         last = _level(rng.normal(size=(2, n)), 100.0 * rng.normal(size=2), first[0],
                       first[1], first[2], -upper, upper, np.ones(2), True, False, 0.02, 0.02,
                       64, False, False, False)
         dense = last[2].shape[0] == 0
         fell_back += dense
-        got = last[1] if dense else _factored_dense(last[1], last[2])
+        got = last[1] if dense else _less_basis(last[1], last[2], True)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert fell_back >= 10
 
