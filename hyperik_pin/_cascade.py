@@ -27,6 +27,7 @@ from ._jit import njit
 from ._kernels import (
     ACTIVE_SET_ROWS,
     _dot,
+    _dots_into,
     carried_rows,
     check_level_rows,
     closing_in,
@@ -73,8 +74,9 @@ def _binding_ids(carried_matrix: np.ndarray, carried_low: np.ndarray, carried_hi
     k = ids.shape[0]
     out = np.empty(k, dtype=np.int64)
     count = 0
+    values = _dots_into(carried_matrix, y, np.empty(k))
     for j in range(k):
-        value = _dot(carried_matrix[j], y)
+        value = values[j]
         if (duals[j] != 0.0 or value <= carried_low[j] + active_tolerance
                 or value >= carried_high[j] - active_tolerance):
             out[count] = ids[j]

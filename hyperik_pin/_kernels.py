@@ -397,6 +397,31 @@ def _dots_into(rows: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _norms_into(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[i] = _dot(rows[i], rows[i])`` for every row of ``rows`` (p, n), to the bit,
+    four rows at a time (:func:`_dots_into`)."""
+    p, n = rows.shape
+    i = 0
+    while i + 4 <= p:
+        t0 = t1 = t2 = t3 = 0.0
+        for c in range(n):
+            x0, x1, x2, x3 = rows[i, c], rows[i + 1, c], rows[i + 2, c], rows[i + 3, c]
+            t0 += x0 * x0
+            t1 += x1 * x1
+            t2 += x2 * x2
+            t3 += x3 * x3
+        out[i], out[i + 1], out[i + 2], out[i + 3] = t0, t1, t2, t3
+        i += 4
+    while i < p:
+        total = 0.0
+        for c in range(n):
+            total += rows[i, c] * rows[i, c]
+        out[i] = total
+        i += 1
+    return out
+
+
 @njit(cache=True, fastmath={"reassoc"})
 def _free_dot(x: np.ndarray, y: np.ndarray) -> float:
     """:func:`_dot` summed in whatever order the compiler likes (reassociation only: NaN and
@@ -2111,13 +2136,34 @@ def complement_basis(row_basis: np.ndarray) -> np.ndarray:
             coeff *= beta
             for i in range(m):
                 v_all[k + i, j] -= coeff * v[i]
-        for i in range(n):  # q[:, k:] -= beta (q[:, k:] v) v^T
+        # q[:, k:] -= beta (q[:, k:] v) v^T, four rows at a time (each row's sum in order)
+        i = 0
+        while i + 4 <= n:
+            q0, q1, q2, q3 = q[i, k:], q[i + 1, k:], q[i + 2, k:], q[i + 3, k:]
+            t0 = t1 = t2 = t3 = 0.0
+            for j in range(m):
+                vj = v[j]
+                t0 += q0[j] * vj
+                t1 += q1[j] * vj
+                t2 += q2[j] * vj
+                t3 += q3[j] * vj
+            t0, t1, t2, t3 = t0 * beta, t1 * beta, t2 * beta, t3 * beta
+            for j in range(m):
+                vj = v[j]
+                q0[j] -= t0 * vj
+                q1[j] -= t1 * vj
+                q2[j] -= t2 * vj
+                q3[j] -= t3 * vj
+            i += 4
+        while i < n:
+            qi = q[i, k:]
             coeff = 0.0
             for j in range(m):
-                coeff += q[i, k + j] * v[j]
+                coeff += qi[j] * v[j]
             coeff *= beta
             for j in range(m):
-                q[i, k + j] -= coeff * v[j]
+                qi[j] -= coeff * v[j]
+            i += 1
     return np.ascontiguousarray(q[:, r:])
 
 
@@ -2193,14 +2239,21 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
         scale = max(scale, abs(r[i]))
     for c in range(m):
         scale = max(scale, abs(y0[c]))
-    row_norm = np.empty(k)
+    row_norm = _norms_into(matrix, np.empty(k))
     for i in range(k):
-        row_norm[i] = math.sqrt(_dot(matrix[i], matrix[i]))
+        row_norm[i] = math.sqrt(row_norm[i])
     duals = np.zeros(k)
+    rates = np.empty(k)  # M p and M y, every row's (the held ones' unread)
+    values = np.empty(k)
     for iteration in range(max_iterations):
         e = np.empty(q_rows)  # r - G y
-        for i in range(q_rows):
-            e[i] = r[i] - _dot(g[i], y)
+        if identity:  # _dot(I[i], y) is y[i] + 0.0, to the bit, for a finite y
+            for i in range(q_rows):
+                e[i] = r[i] - (y[i] + 0.0)
+        else:
+            _dots_into(g, y, e)
+            for i in range(q_rows):
+                e[i] = r[i] - e[i]
         q = np.zeros((m, 0))
         rr = np.zeros((0, 0))
         if size:
@@ -2234,9 +2287,13 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
             step = max(step, abs(p[c]))
         if step <= 1e-12 * scale:
             grad = np.zeros(m)  # G^T (G y - r) = sum nu_j M_j^T on the working set
-            for i in range(q_rows):
+            if identity:  # the sum below for G = I, to the bit, for a finite e
                 for c in range(m):
-                    grad[c] -= g[i, c] * e[i]
+                    grad[c] = 0.0 - e[c]
+            else:
+                for i in range(q_rows):
+                    for c in range(m):
+                        grad[c] -= g[i, c] * e[i]
             nu = np.zeros(size)
             for j in range(size - 1, -1, -1):  # nu = rr^-1 q^T grad
                 acc = 0.0
@@ -2261,8 +2318,9 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
                 if lam < worst:
                     worst, worst_j = lam, j
             if worst_j < 0:
+                _dots_into(matrix, y, values)
                 for i in range(k):  # the point must keep every row
-                    value = _dot(matrix[i], y)
+                    value = values[i]
                     if value < low[i] - tolerance or value > high[i] + tolerance:
                         return y, side != 0, duals, iteration + 1, False
                 for j in range(size):
@@ -2275,17 +2333,19 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
             continue
         p_norm = math.sqrt(_dot(p, p))
         alpha, block, block_side = 1.0, -1, 0
+        _dots_into(matrix, p, rates)
+        _dots_into(matrix, y, values)
         for i in range(k):
             if side[i] != 0:
                 continue
-            rate = _dot(matrix[i], p)
+            rate = rates[i]
             tiny = 1e-12 * row_norm[i] * p_norm  # a rate at the rounding of M_i p: none
             if rate > tiny and high[i] < math.inf:
-                reach = (high[i] - _dot(matrix[i], y)) / rate
+                reach = (high[i] - values[i]) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, -1
             elif rate < -tiny and low[i] > -math.inf:
-                reach = (low[i] - _dot(matrix[i], y)) / rate
+                reach = (low[i] - values[i]) / rate
                 if reach < alpha:
                     alpha, block, block_side = reach, i, 1
         alpha = max(alpha, 0.0)
@@ -2313,6 +2373,22 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
 
 
 @njit(cache=True)
+def _is_identity(a: np.ndarray) -> bool:
+    """Is ``a`` the identity matrix (square, ones on the diagonal, zeros elsewhere)?"""
+    n, nc = a.shape
+    if n != nc:
+        return False
+    off = True
+    for i in range(n):
+        row = a[i]
+        for c in range(n):  # without an early exit: it vectorises
+            off &= row[c] == (1.0 if c == i else 0.0)
+        if not off:
+            return False
+    return True
+
+
+@njit(cache=True)
 def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_b: np.ndarray,
                  upper_b: np.ndarray, kept_matrix: np.ndarray, kept_lower: np.ndarray,
                  kept_upper: np.ndarray, kept_scale: np.ndarray
@@ -2332,31 +2408,30 @@ def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_
     low = np.empty(nb + nk)
     high = np.empty(nb + nk)
     ids = np.empty(nb + nk, dtype=np.int64)
-    k = 0
     for j in range(nb):
-        joint = bounded[j]
-        norm = 0.0
-        for c in range(nz):
-            matrix[k, c] = z_basis[joint, c]
-            norm += z_basis[joint, c] * z_basis[joint, c]
-        if math.sqrt(norm) <= 1e-12:
+        matrix[j] = z_basis[bounded[j]]
+    if nk and nz:
+        # kept @ I to the bit when no level above eliminated a row (BLAS sums -0 to +0)
+        matrix[nb:] = kept_matrix + 0.0 if _is_identity(z_basis) else kept_matrix @ z_basis
+    # the rows' squared norms and the kept rows' values, each summed in order, four rows
+    # at a time (one sum in order is a chain of dependent additions)
+    norms = _norms_into(matrix, np.empty(nb + nk))
+    values = _dots_into(kept_matrix, x, np.empty(nk))
+    k = 0
+    for j in range(nb + nk):
+        if math.sqrt(norms[j]) <= 1e-12 * (1.0 if j < nb else kept_scale[j - nb]):
             continue
-        low[k] = min(lower_b[j] - x[joint], 0.0)
-        high[k] = max(upper_b[j] - x[joint], 0.0)
-        ids[k] = joint
-        k += 1
-    product = kept_matrix @ z_basis if nk and nz else np.zeros((nk, nz))  # BLAS
-    for j in range(nk):
-        value = _dot(kept_matrix[j], x)
-        norm = 0.0
-        for c in range(nz):
-            matrix[k, c] = product[j, c]
-            norm += product[j, c] * product[j, c]
-        if math.sqrt(norm) <= 1e-12 * kept_scale[j]:
-            continue
-        low[k] = min(kept_lower[j] - value, 0.0)
-        high[k] = max(kept_upper[j] - value, 0.0)
-        ids[k] = n + j
+        if k != j:
+            matrix[k] = matrix[j]
+        if j < nb:
+            joint = bounded[j]
+            low[k] = min(lower_b[j] - x[joint], 0.0)
+            high[k] = max(upper_b[j] - x[joint], 0.0)
+            ids[k] = joint
+        else:
+            low[k] = min(kept_lower[j - nb] - values[j - nb], 0.0)
+            high[k] = max(kept_upper[j - nb] - values[j - nb], 0.0)
+            ids[k] = n + j - nb
         k += 1
     return matrix[:k], low[:k], high[:k], ids[:k]
 

@@ -785,6 +785,56 @@ def test_carried_rows_equal_the_numpy_formula(seed: int) -> None:
     np.testing.assert_allclose(carried.high, high[alive], rtol=0, atol=1e-14)
 
 
+def test_carried_rows_with_nothing_eliminated_are_the_product_to_the_bit() -> None:
+    """With no row eliminated above (Z = I), the carried rows skip the product kept @ Z:
+    the same bits as BLAS's product (signed zeros included: BLAS sums -0 to +0), a row of
+    zeros dropped, and the same rows as any Z close to I takes through the product."""
+    from hyperik_pin._kernels import _is_identity, carried_rows
+
+    rng = np.random.default_rng(6200)
+    n = 11
+    kept = rng.normal(size=(6, n))
+    kept[0, 3] = kept[2, 0] = -0.0
+    kept[4] = 0.0  # vanishes in z: dropped
+    x = rng.normal(scale=0.5, size=n)
+    bounded = np.arange(0, n, 2)
+    lower_b, upper_b = -rng.uniform(0.1, 1.0, bounded.size), rng.uniform(0.1, 1.0, bounded.size)
+    kept_lower, kept_upper = -rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
+    scale = np.maximum(np.linalg.norm(kept, axis=1), 1.0)
+    eye = np.eye(n)
+    assert _is_identity(eye) and not _is_identity(eye[:, 1:])
+    nearly = eye.copy()
+    nearly[3, 5] = 1e-300
+    assert not _is_identity(nearly)
+    matrix, low, high, ids = carried_rows(eye, x, bounded, lower_b, upper_b, kept, kept_lower,
+                                          kept_upper, scale)
+    want = np.vstack((eye[bounded], kept @ eye))
+    alive = np.ones(want.shape[0], dtype=bool)
+    alive[bounded.size + 4] = False
+    assert np.array_equal(ids, np.concatenate((bounded, n + np.array([0, 1, 2, 3, 5]))))
+    assert np.array_equal(matrix.view(np.int64), want[alive].view(np.int64))
+    # the product's path, on a Z that is not I, gives the same rows to its rounding
+    other = carried_rows(nearly, x, bounded, lower_b, upper_b, kept, kept_lower, kept_upper,
+                         scale)
+    np.testing.assert_array_equal(other[3], ids)
+    np.testing.assert_allclose(other[0], matrix, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(other[1], low)
+    np.testing.assert_array_equal(other[2], high)
+
+
+def test_row_norms_four_at_a_time_are_the_dots_to_the_bit() -> None:
+    """``_norms_into`` sums each row in order, as ``_dot`` does: the same bits, for every
+    count of rows around the four at a time."""
+    from hyperik_pin._kernels import _dot, _norms_into
+
+    rng = np.random.default_rng(6250)
+    for rows in range(0, 10):
+        a = rng.normal(size=(rows, 37)) * np.logspace(-8, 8, 37)
+        got = _norms_into(a, np.empty(rows))
+        want = np.array([_dot(row, row) for row in a])
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
+
+
 def test_compiled_feasibility_and_report_figures_equal_numpy() -> None:
     """hqp's compiled candidate test and level figures against the numpy formulas."""
     from hyperik_pin._kernels import keeps_rows, row_figures
