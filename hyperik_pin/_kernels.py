@@ -2191,9 +2191,15 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 #: ``hqp`` tries a level's QP with :func:`least_squares_active_set` only when its
 #: objective has at most this many rows (the minimum-norm level always): each step solves
-#: a least squares of that many rows, and above it the backend's QP is cheaper (at 200
-#: joints and 100 obstacles, a level's slacks made it 4.6 ms a level).
-ACTIVE_SET_ROWS = 16
+#: a least squares of that many rows, and above it the backend's QP is cheaper. Measured
+#: on the latency benchmark's captured ticks: at 50 joints and 100 spheres the obstacle
+#: level's 26-27 damper rows (a fifth of the ticks need its QP) settle in the compiled
+#: cascade in 163 µs (median), where handing the tick to the Python cascade and its
+#: backend made the tick's p99 1500 µs (301 with 40 here; 711 alternated ticks); at 200
+#: joints and 100 spheres the level's 110-120 rows took 12.7 ms by the active set, more
+#: than the backend's tick (p99 about 8 ms), so they stay with it. The limit was 16 when
+#: the active set's dot products were chained (fc7ecf0).
+ACTIVE_SET_ROWS = 40
 
 
 @njit(cache=True)

@@ -22,6 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import hyperik_pin.solvers.hqp as hqp_module
+from hyperik_pin._kernels import ACTIVE_SET_ROWS
 from hyperik_pin.exceptions import BackendNotInstalledError, SolverError, UnknownBackendError
 from hyperik_pin.solvers.hqp import HierarchicalQPSolver
 from hyperik_pin.solvers.qp_backends import (
@@ -278,11 +279,12 @@ def test_compiled_cascade_equals_the_python_cascade() -> None:
     for seed in range(130):
         problem = random_stack(seed, 5 + seed % 36, conflicts=seed % 3 != 0,
                                push=[3.0, 0.3][seed % 2], parallel=seed % 4 < 2)
-        if seed >= 120:  # a level of 20 violated rows: more than the active set takes
+        if seed >= 120:  # a level of violated rows, more than the active set takes
             rng = np.random.default_rng(seed)
-            rows = rng.standard_normal((20, problem.nv))
+            many = ACTIVE_SET_ROWS + 4
+            rows = rng.standard_normal((many, problem.nv))
             problem = dataclasses.replace(problem, levels=(Level.from_inequalities(
-                "many", rows, np.full(20, 0.5), np.full(20, np.inf)), *problem.levels))
+                "many", rows, np.full(many, 0.5), np.full(many, np.inf)), *problem.levels))
         fast, plain = HierarchicalQPSolver(), HierarchicalQPSolver(compiled=False)
         drift = dataclasses.replace(problem, upper=problem.upper * 0.9)
         for tick in (problem, drift):
@@ -313,6 +315,35 @@ def test_compiled_cascade_equals_the_python_cascade() -> None:
                     assert mine[slot][2] == theirs[slot][2], (seed, slot)
     assert outcomes["solved"] > 50 and outcomes["handed over"] > 5, outcomes
     assert outcomes["other path"] <= 3, outcomes
+
+
+def test_a_level_of_many_violated_rows_settles_compiled_as_the_backend_solves_it() -> None:
+    """A level of 30 inequality rows, feasible, many violated at 0 (fewer than
+    ``ACTIVE_SET_ROWS``: the benchmark's obstacle level at 50 joints and 100 spheres has
+    26-27 dampers), settles in the one-call cascade, with the backend's qdot (ProxQP, to its accuracy) and its
+    level reports; with more rows than the limit the tick goes to the backend."""
+    agreed = 0
+    for seed in range(8):
+        problem = random_stack(seed, 12 + 3 * seed, conflicts=False)
+        rng = np.random.default_rng(9100 + seed)
+        for many, compiled in ((30, True), (ACTIVE_SET_ROWS + 1, False)):
+            rows = rng.standard_normal((many, problem.nv))
+            inside = 0.5 * np.clip(rng.uniform(-1, 1, problem.nv), problem.lower, problem.upper)
+            low = rows @ inside - 0.05  # feasible (at inside), violated at 0 where > 0
+            tick = dataclasses.replace(problem, levels=(Level.from_inequalities(
+                "many", rows, low, np.full(many, np.inf)), *problem.levels))
+            fast = HierarchicalQPSolver()
+            assert (fast.solve_stacked(*tick.stacked("hqp"), 0.0) is not None) == compiled
+            got = fast.solve(tick)
+            want = HierarchicalQPSolver(active_set=False).solve(tick)
+            assert got.levels[1].status == want.levels[1].status
+            if got.levels[1].status != "ok":
+                continue
+            agreed += 1
+            assert (low > 0).sum() >= 5
+            assert (rows @ got.qdot >= low - 1e-9).all()
+            np.testing.assert_allclose(got.qdot, want.qdot, rtol=0, atol=1e-5)
+    assert agreed >= 12
 
 
 def test_compiled_cascade_hands_over_what_python_must_judge() -> None:
