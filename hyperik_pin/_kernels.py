@@ -2191,14 +2191,16 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 #: ``hqp`` tries a level's QP with :func:`least_squares_active_set` only when its
 #: objective has at most this many rows (the minimum-norm level always): each step solves
-#: a least squares of that many rows, and above it the backend's QP is cheaper. Measured
-#: on the latency benchmark's captured ticks: at 50 joints and 100 spheres the obstacle
-#: level's 26-27 damper rows (a fifth of the ticks need its QP) settle in the compiled
-#: cascade in 163 µs (median), where handing the tick to the Python cascade and its
-#: backend made the tick's p99 1500 µs (301 with 40 here; 711 alternated ticks); at 200
-#: joints and 100 spheres the level's 110-120 rows took 12.7 ms by the active set, more
-#: than the backend's tick (p99 about 8 ms), so they stay with it. The limit was 16 when
-#: the active set's dot products were chained (fc7ecf0).
+#: a least squares of that many rows, and above some size the backend's QP is cheaper.
+#: Measured on the latency benchmark's captured ticks, the compiled cascade on the ticks
+#: whose obstacle level needs its QP (its dampers with their slacks): 163 µs (median) at
+#: 50 joints and 100 spheres (26-27 rows), 347, 407 and 569 µs at 100 joints and 100
+#: spheres (16-23, 24-31 and 32-39 rows), where handing the tick to the Python cascade and
+#: its backend gave those runs a p99 of 1500 and 2363 µs (301 and 1034 with 40 here); at
+#: 200 joints and 100 spheres the level's 110-120 rows took 12.7 ms by the active set,
+#: more than the backend's tick (p99 about 8 ms), so they stay with it. 40 is a choice
+#: between those points, not a measured crossover. It was 16 until fc7ecf0 took the
+#: active set's dot products out of single chains.
 ACTIVE_SET_ROWS = 40
 
 

@@ -219,9 +219,10 @@ class HierarchicalQPSolver(Solver):
         strict: Raise :class:`~hyperik_pin.exceptions.SolverError` when a level's QP fails
             instead of reporting the level ``failed``.
         active_set: Try a level's QP first with the compiled primal active set (exact,
-            from a feasible start) when its objective has at most 16 rows (the minimum-norm
-            level always); the backend solves the others and those where it does not
-            settle. ``False``: the backend solves every QP.
+            from a feasible start) when its objective has at most
+            :data:`~hyperik_pin._kernels.ACTIVE_SET_ROWS` rows (the minimum-norm level
+            always); the backend solves the others and those where it does not settle.
+            ``False``: the backend solves every QP.
         compiled: With ``active_set``, first run the whole cascade in one compiled call
             (:func:`hyperik_pin._cascade.hqp_cascade`: the same steps over the same
             kernels); a tick where some level needs the backend, or whose rows the Python
@@ -619,8 +620,8 @@ class _Cascade:
         from ``start`` (which keeps every row); ``None`` when it does not settle (or is
         switched off), and the QP solves the level instead."""
         if not self.solver.use_active_set or (not identity and g.shape[0] > ACTIVE_SET_ROWS):
-            # many rows in the objective (a level's slacks): each step's SVD would cost more
-            # than the backend's QP (at 200 joints and 100 obstacles, 4.6 ms a level)
+            # many rows in the objective (a level's slacks): the active set would cost more
+            # than the backend's QP (ACTIVE_SET_ROWS: 12.7 ms at 110-120 rows)
             return None
         carried = self.carried(z_basis)
         nz, nvar = z_basis.shape[1], g.shape[1]
