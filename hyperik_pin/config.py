@@ -8,6 +8,7 @@ dotted key and what would be valid. Numbers may be written as short expressions 
 from __future__ import annotations
 
 import ast
+import builtins
 import difflib
 import math
 import operator
@@ -125,7 +126,7 @@ class Reader:
         return value
 
     def str(self, name: str, default: str | None = None,
-            choices: Iterable[str] | None = None) -> str:
+            choices: Iterable[builtins.str] | None = None) -> str:
         value = self.raw(name, default) if default is not None else self.require(name)
         if not isinstance(value, str):
             raise self.fail(name, f"expected a string, got {value!r}")
@@ -135,14 +136,14 @@ class Reader:
                 raise self.fail(name, f"{value!r} is not valid; choose one of {', '.join(valid)}")
         return value
 
-    def bool(self, name: str, default: bool) -> bool:
+    def bool(self, name: builtins.str, default: builtins.bool) -> bool:
         value = self.raw(name, default)
         if not isinstance(value, bool):
             raise self.fail(name, f"expected true or false, got {value!r}")
         return value
 
-    def vector(self, name: str, length: int | None = None, *, value: Any = None,
-               allow_none: bool = False) -> np.ndarray:
+    def vector(self, name: builtins.str, length: builtins.int | None = None, *, value: Any = None,
+               allow_none: builtins.bool = False) -> np.ndarray:
         value = self.require(name) if value is None else value
         if not isinstance(value, list | tuple):
             raise self.fail(name, f"expected a list of numbers, got {value!r}")
@@ -156,11 +157,11 @@ class Reader:
                 out.append(self.number(item, f"{name}[{i}]"))
         return np.array(out, dtype=float)
 
-    def sub(self, name: str, default: Any = None) -> Reader:
+    def sub(self, name: builtins.str, default: Any = None) -> Reader:
         value = self.raw(name, default) if default is not None else self.require(name)
         return Reader(self.path, value, self._k(name))
 
-    def items(self, name: str) -> list[Reader]:
+    def items(self, name: builtins.str) -> list[Reader]:
         value = self.raw(name, [])
         if value is None:
             return []
@@ -168,7 +169,7 @@ class Reader:
             raise self.fail(name, f"expected a list, got {type(value).__name__}")
         return [Reader(self.path, item, f"{self._k(name)}[{i}]") for i, item in enumerate(value)]
 
-    def finish(self, valid: Iterable[str]) -> None:
+    def finish(self, valid: Iterable[builtins.str]) -> None:
         """Refuse keys that were not read, suggesting the nearest valid one."""
         valid = set(valid)
         for name in self.data:

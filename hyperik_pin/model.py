@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,12 +64,10 @@ class RobotModel:
         ModelError: the tip frame is missing, nq != nv, limits inverted, no links.
     """
 
-    def __init__(self, model: object, collision_model: object, tip_frame: str, *,
+    def __init__(self, model: Any, collision_model: Any, tip_frame: str, *,
                  source: str = "<python>", link_radius: float | None = None) -> None:
-        import pinocchio as pin
-
-        self.model: pin.Model = model  # type: ignore[assignment]
-        self.collision_model: pin.GeometryModel = collision_model  # type: ignore[assignment]
+        self.model: Any = model  # a pinocchio.Model
+        self.collision_model: Any = collision_model  # a pinocchio.GeometryModel
         self.source = source
         if self.model.nq != self.model.nv:
             raise ModelError(

@@ -10,7 +10,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from .obstacles import EntranceZone, Obstacle
 from .solvers import available_solvers
 from .stack import FloatArray
 from .tasks import PoseTask
-from .trajectory import CubicSplineTrajectory
+from .trajectory import CubicSplineTrajectory, Timing
 from .urdf import SnakeSpec, snake_urdf_path
 
 logger = logging.getLogger(__name__)
@@ -76,7 +76,7 @@ class Scenario:
     def times(self) -> FloatArray:
         """Tick times [s] from 0 to the end of the trajectory's hold."""
         steps = round(self.trajectory.end_time / self.dt) + 1
-        return np.arange(steps) * self.dt
+        return np.arange(steps, dtype=np.float64) * self.dt
 
     def target(self, t: float) -> tuple[FloatArray, FloatArray]:
         """World target position and velocity at ``t`` [m, m/s], shapes (3,)."""
@@ -296,7 +296,7 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         trajectory = CubicSplineTrajectory(
             via, duration=tr.float("duration", exclusive_minimum=0.0),
-            timing=tr.str("timing", "chord", ("chord", "uniform")),
+            timing=cast(Timing, tr.str("timing", "chord", ("chord", "uniform"))),
             hold=tr.float("hold", 0.0, minimum=0.0))
     except TargetError as exc:
         raise tr.fail("via_points", str(exc)) from None

@@ -103,7 +103,7 @@ class RunResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {k: np.asarray(v) for k, v in self.__dict__.items()}
         with atomic_open(path, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+            np.savez_compressed(fh, allow_pickle=True, **arrays)
         return path
 
 
