@@ -177,7 +177,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
             gradient = z_basis.T @ x
             c_matrix, c_low, c_high, c_ids = carried_rows(
                 z_basis, x, bounded, lower_b, upper_b, kept_matrix[:nk], kept_lower[:nk],
-                kept_upper[:nk], kept_scale[:nk])
+                kept_upper[:nk], kept_scale[:nk], r == 0)
             kc = c_ids.shape[0]
             y, _, duals, _, settled = least_squares_active_set(
                 np.eye(nz), -gradient, np.ascontiguousarray(c_matrix), c_low, c_high,
@@ -248,7 +248,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
                     start[nz + i] = min(max(0.0, own_low[i]), own_high[i])
                 c_matrix, c_low, c_high, c_ids = carried_rows(
                     z_basis, x, bounded, lower_b, upper_b, kept_matrix[:nk], kept_lower[:nk],
-                    kept_upper[:nk], kept_scale[:nk])
+                    kept_upper[:nk], kept_scale[:nk], r == 0)
                 kc = c_ids.shape[0]
                 rows = np.zeros((kc + p, nvar))
                 rows[:kc, :nz] = c_matrix

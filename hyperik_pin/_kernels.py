@@ -2136,34 +2136,13 @@ def complement_basis(row_basis: np.ndarray) -> np.ndarray:
             coeff *= beta
             for i in range(m):
                 v_all[k + i, j] -= coeff * v[i]
-        # q[:, k:] -= beta (q[:, k:] v) v^T, four rows at a time (each row's sum in order)
-        i = 0
-        while i + 4 <= n:
-            q0, q1, q2, q3 = q[i, k:], q[i + 1, k:], q[i + 2, k:], q[i + 3, k:]
-            t0 = t1 = t2 = t3 = 0.0
-            for j in range(m):
-                vj = v[j]
-                t0 += q0[j] * vj
-                t1 += q1[j] * vj
-                t2 += q2[j] * vj
-                t3 += q3[j] * vj
-            t0, t1, t2, t3 = t0 * beta, t1 * beta, t2 * beta, t3 * beta
-            for j in range(m):
-                vj = v[j]
-                q0[j] -= t0 * vj
-                q1[j] -= t1 * vj
-                q2[j] -= t2 * vj
-                q3[j] -= t3 * vj
-            i += 4
-        while i < n:
+        # q[:, k:] -= beta (q[:, k:] v) v^T, the rows' sums four at a time (each in order)
+        coeffs = _dots_into(q[:, k:], v, np.empty(n))
+        for i in range(n):
+            coeff = coeffs[i] * beta
             qi = q[i, k:]
-            coeff = 0.0
-            for j in range(m):
-                coeff += qi[j] * v[j]
-            coeff *= beta
             for j in range(m):
                 qi[j] -= coeff * v[j]
-            i += 1
     return np.ascontiguousarray(q[:, r:])
 
 
@@ -2381,30 +2360,16 @@ def least_squares_active_set(g: np.ndarray, r: np.ndarray, matrix: np.ndarray,
 
 
 @njit(cache=True)
-def _is_identity(a: np.ndarray) -> bool:
-    """Is ``a`` the identity matrix (square, ones on the diagonal, zeros elsewhere)?"""
-    n, nc = a.shape
-    if n != nc:
-        return False
-    off = True
-    for i in range(n):
-        row = a[i]
-        for c in range(n):  # without an early exit: it vectorises
-            off &= row[c] == (1.0 if c == i else 0.0)
-        if not off:
-            return False
-    return True
-
-
-@njit(cache=True)
 def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_b: np.ndarray,
                  upper_b: np.ndarray, kept_matrix: np.ndarray, kept_lower: np.ndarray,
-                 kept_upper: np.ndarray, kept_scale: np.ndarray
+                 kept_upper: np.ndarray, kept_scale: np.ndarray, identity: bool
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The rows ``hqp`` carries into a level, in ``z`` (``q = x + Z z``), relaxed to contain
     0 (``_Cascade.carried``): the bounded joints' rows of ``Z`` (a bound's row is a row of
     the identity) and the kept rows times ``Z``, without the rows that vanish in ``z``
-    (norm <= 1e-12 times ``kept_scale``, 1 for a joint).
+    (norm <= 1e-12 times ``kept_scale``, 1 for a joint). ``identity``: no row was
+    eliminated above, so ``Z`` is the identity (:func:`complement_basis` of no rows) and
+    the kept rows are taken as they are, without the product.
 
     Returns:
         (matrix (k, nz), low (k,), high (k,), ids (k,)): ids are the joint for a bound and
@@ -2420,7 +2385,7 @@ def carried_rows(z_basis: np.ndarray, x: np.ndarray, bounded: np.ndarray, lower_
         matrix[j] = z_basis[bounded[j]]
     if nk and nz:
         # kept @ I to the bit when no level above eliminated a row (BLAS sums -0 to +0)
-        matrix[nb:] = kept_matrix + 0.0 if _is_identity(z_basis) else kept_matrix @ z_basis
+        matrix[nb:] = kept_matrix + 0.0 if identity else kept_matrix @ z_basis
     # the rows' squared norms and the kept rows' values, each summed in order, four rows
     # at a time (one sum in order is a chain of dependent additions)
     norms = _norms_into(matrix, np.empty(nb + nk))

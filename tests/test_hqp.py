@@ -817,10 +817,10 @@ def test_carried_rows_equal_the_numpy_formula(seed: int) -> None:
 
 
 def test_carried_rows_with_nothing_eliminated_are_the_product_to_the_bit() -> None:
-    """With no row eliminated above (Z = I), the carried rows skip the product kept @ Z:
-    the same bits as BLAS's product (signed zeros included: BLAS sums -0 to +0), a row of
-    zeros dropped, and the same rows as any Z close to I takes through the product."""
-    from hyperik_pin._kernels import _is_identity, carried_rows
+    """With no row eliminated above (Z = I, ``identity``), the carried rows skip the
+    product kept @ Z: the same bits as BLAS's product with I (signed zeros included: BLAS
+    sums -0 to +0), and a row of zeros dropped."""
+    from hyperik_pin._kernels import carried_rows
 
     rng = np.random.default_rng(6200)
     n = 11
@@ -833,24 +833,16 @@ def test_carried_rows_with_nothing_eliminated_are_the_product_to_the_bit() -> No
     kept_lower, kept_upper = -rng.uniform(0, 1, 6), rng.uniform(0, 1, 6)
     scale = np.maximum(np.linalg.norm(kept, axis=1), 1.0)
     eye = np.eye(n)
-    assert _is_identity(eye) and not _is_identity(eye[:, 1:])
-    nearly = eye.copy()
-    nearly[3, 5] = 1e-300
-    assert not _is_identity(nearly)
-    matrix, low, high, ids = carried_rows(eye, x, bounded, lower_b, upper_b, kept, kept_lower,
-                                          kept_upper, scale)
-    want = np.vstack((eye[bounded], kept @ eye))
-    alive = np.ones(want.shape[0], dtype=bool)
-    alive[bounded.size + 4] = False
+    args = (eye, x, bounded, lower_b, upper_b, kept, kept_lower, kept_upper, scale)
+    matrix, low, high, ids = carried_rows(*args, True)
+    product = carried_rows(*args, False)  # kept @ I by BLAS
     assert np.array_equal(ids, np.concatenate((bounded, n + np.array([0, 1, 2, 3, 5]))))
-    assert np.array_equal(matrix.view(np.int64), want[alive].view(np.int64))
-    # the product's path, on a Z that is not I, gives the same rows to its rounding
-    other = carried_rows(nearly, x, bounded, lower_b, upper_b, kept, kept_lower, kept_upper,
-                         scale)
-    np.testing.assert_array_equal(other[3], ids)
-    np.testing.assert_allclose(other[0], matrix, rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(other[1], low)
-    np.testing.assert_array_equal(other[2], high)
+    np.testing.assert_array_equal(product[3], ids)
+    assert np.array_equal(matrix.view(np.int64), product[0].view(np.int64))
+    assert np.array_equal(matrix[bounded.size:].view(np.int64),
+                          (kept @ eye)[[0, 1, 2, 3, 5]].view(np.int64))
+    for got, want in zip((low, high), product[1:3], strict=True):
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
 
 
 def test_row_norms_four_at_a_time_are_the_dots_to_the_bit() -> None:

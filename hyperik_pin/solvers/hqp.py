@@ -517,7 +517,7 @@ class _Cascade:
         matrix, low, high, ids = carried_rows(
             np.ascontiguousarray(z_basis), self.x, self.bounded, self.lower_b, self.upper_b,
             np.ascontiguousarray(self.kept_matrix), self.kept_lower, self.kept_upper,
-            self._kept_scale)
+            self._kept_scale, self.row_basis.shape[0] == 0)
         return _Carried(matrix, low, high, ids)
 
     def rows_of(self, ids: IntArray) -> FloatArray:
