@@ -2173,7 +2173,7 @@ def _min_norm_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 #: a least squares of that many rows, and above some size the backend's QP is cheaper.
 #: Measured on the latency benchmark's captured ticks, the compiled cascade on the ticks
 #: whose obstacle level needs its QP (its dampers with their slacks): 163 µs (median) at
-#: 50 joints and 100 spheres (26-27 rows), 347, 407 and 569 µs at 100 joints and 100
+#: 50 joints and 100 spheres (17-21 rows), 347, 407 and 569 µs at 100 joints and 100
 #: spheres (16-23, 24-31 and 32-39 rows), where handing the tick to the Python cascade and
 #: its backend gave those runs a p99 of 1500 and 2363 µs (301 and 1034 with 40 here); at
 #: 200 joints and 100 spheres the level's 110-120 rows took 12.7 ms by the active set,

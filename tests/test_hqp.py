@@ -319,9 +319,10 @@ def test_compiled_cascade_equals_the_python_cascade() -> None:
 
 def test_a_level_of_many_violated_rows_settles_compiled_as_the_backend_solves_it() -> None:
     """A level of 30 inequality rows, feasible, many violated at 0 (fewer than
-    ``ACTIVE_SET_ROWS``: the benchmark's obstacle level at 50 joints and 100 spheres has
-    26-27 dampers), settles in the one-call cascade, with the backend's qdot (ProxQP, to its accuracy) and its
-    level reports; with more rows than the limit the tick goes to the backend."""
+    ``ACTIVE_SET_ROWS``; the benchmark's obstacle levels that need their QP have 17-21
+    dampers at 50 joints and 100 spheres, 20-38 at 100 joints), settles in the one-call
+    cascade with the backend's status for the level and its qdot (ProxQP, to its
+    accuracy); with more rows than the limit the tick goes to the backend."""
     agreed = 0
     for seed in range(8):
         problem = random_stack(seed, 12 + 3 * seed, conflicts=False)
