@@ -18,8 +18,10 @@ each tick [µs]. The ratio is ours / pink (medians). The configurations of one j
 pink's included, run in turn in ``--rounds`` slices of their ticks, so that a slow spell of
 the shared host falls on all of them and the ratios (ours / pink, 100 obstacles / 20)
 compare like with like; each slice starts with one tick that is not timed (the first
-after another runner's slice runs on cold caches, :meth:`Runner.run`). Progress goes to
-stderr.
+after another runner's slice runs on cold caches, :meth:`Runner.run`). Beside each of our
+rows: the medians of the obstacles and of the pairs within d_i (:meth:`OurRunner.near_counts`),
+and after the table the tick's growth with the obstacle count (:func:`growth`). Progress
+goes to stderr.
 
 Examples::
 
@@ -94,17 +96,23 @@ class Timing:
         median_us, p99_us: Median and 99th percentile of the tick [µs].
         ee_error_max_m: Largest tip-to-target distance over the timed ticks [m].
         clearance_min_m: Smallest clearance over the timed ticks [m] (``inf``: none, pink).
+        near_obstacles, near_pairs: Medians over the timed ticks of the obstacles within
+            d_i of the body and of the (obstacle, link) pairs within d_i, at each tick's
+            start (``nan``: none recorded, pink).
     """
 
     median_us: float
     p99_us: float
     ee_error_max_m: float
     clearance_min_m: float
+    near_obstacles: float = math.nan
+    near_pairs: float = math.nan
 
 
 @dataclass(frozen=True)
 class Row:
-    """One output row (the ``--json`` schema, plus pink's p99)."""
+    """One output row (the ``--json`` schema, plus pink's p99 and the near counts of
+    :class:`Timing`)."""
 
     joints: int
     obstacles: int
@@ -114,6 +122,8 @@ class Row:
     pink_median_us: float
     ratio: float
     pink_p99_us: float
+    near_obstacles: float = math.nan
+    near_pairs: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -200,10 +210,13 @@ def circle_target(start: FloatArray) -> TargetFunction:
     return target
 
 
-def summarize(samples: list[float], errors: list[float], clearances: list[float]) -> Timing:
+def summarize(samples: list[float], errors: list[float], clearances: list[float],
+              near: list[tuple[int, int]] | None = None) -> Timing:
     ticks = np.asarray(samples) * 1e6
+    counts = np.asarray(near, dtype=float).reshape(-1, 2) if near else np.full((1, 2), math.nan)
     return Timing(float(np.median(ticks)), float(np.percentile(ticks, 99)),
-                  float(max(errors)), float(min(clearances)))
+                  float(max(errors)), float(min(clearances)), float(np.median(counts[:, 0])),
+                  float(np.median(counts[:, 1])))
 
 
 # ------------------------------------------------------------------------ timing
@@ -216,10 +229,16 @@ class Runner:
         self.samples: list[float] = []
         self.errors: list[float] = []
         self.clearances: list[float] = []
+        self.near: list[tuple[int, int]] = []
 
     def tick(self) -> tuple[float, float, float]:
         """One tick: (elapsed [s], tip error [m], smallest clearance [m])."""
         raise NotImplementedError
+
+    def near_counts(self) -> tuple[int, int] | None:
+        """After a tick, outside its timing: (obstacles, pairs) within d_i at its start,
+        or None (no obstacles)."""
+        return None
 
     def run(self, ticks: int, timed: bool = True) -> None:
         """``ticks`` ticks, recorded if ``timed``. A timed slice starts with one more tick,
@@ -228,7 +247,7 @@ class Runner:
         pink's of 70, measured), and at one in 60 ticks (the defaults) it would be the p99,
         which would then time the switch between runners, not a control loop's tick. Its
         tip error and clearance are recorded (the run's sanity figures cover every tick of
-        its slices)."""
+        its slices), and so are its near counts (:meth:`near_counts`)."""
         gc.collect()
         for i in range(ticks + timed):
             elapsed, error, clearance = self.tick()
@@ -238,9 +257,12 @@ class Runner:
                     self.samples.append(elapsed)
                 self.errors.append(error)
                 self.clearances.append(clearance)
+                counts = self.near_counts()
+                if counts is not None:
+                    self.near.append(counts)
 
     def timing(self) -> Timing:
-        return summarize(self.samples, self.errors, self.clearances)
+        return summarize(self.samples, self.errors, self.clearances, self.near)
 
 
 class OurRunner(Runner):
@@ -257,6 +279,7 @@ class OurRunner(Runner):
                                         PoseTask(position_axes=(0, 2), gain=10.0))
         self.q = bench.q_nominal.copy()
         self.controller.check_start(self.q)  # no penetration at the start
+        self.influence = np.array([o.influence_distance for o in obstacles], dtype=float)
 
     def tick(self) -> tuple[float, float, float]:
         controller = self.controller
@@ -265,6 +288,13 @@ class OurRunner(Runner):
         self.q = controller.integrate(self.q, qdot)
         elapsed = time.perf_counter() - begin
         return elapsed, report.ee_error, float(np.min(report.clearance, initial=math.inf))
+
+    def near_counts(self) -> tuple[int, int] | None:
+        state = self.controller.last_state
+        if state is None or not self.influence.size:
+            return None
+        return (int(np.count_nonzero(state.clearance < self.influence)),
+                int(state.pairs.near_pairs()[0].size))
 
 
 class PinkRunner(Runner):
@@ -320,16 +350,42 @@ def interleave(runners: Sequence[Runner], ticks: int, warmup: int, rounds: int) 
 
 
 # ------------------------------------------------------------------------ output
+def _count(value: float) -> str:
+    """A near count's median for the table ("-": none, pink)."""
+    return "-" if math.isnan(value) else f"{value:g}"
+
+
 def print_table(rows: Sequence[Row], ticks: int, solver: str) -> None:
     print(f"tick = step + integrate, {ticks} ticks; pink: target + solve_ik ({solver}) + integrate_inplace; [µs]; "
-          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; near: medians of the "
+          "obstacles and of the pairs within d_i")
     header = (f"{'joints':>6} {'obst':>5} {'method':>10} {'median':>9} {'p99':>9} "
-              f"{'pink med':>9} {'pink p99':>9} {'ours/pink':>9}")
+              f"{'pink med':>9} {'pink p99':>9} {'ours/pink':>9} {'near obst':>9} {'near pairs':>10}")
     print(header)
     print("-" * len(header))
     for r in rows:
         print(f"{r.joints:>6} {r.obstacles:>5} {r.method:>10} {r.median_us:>9.0f} {r.p99_us:>9.0f} "
-              f"{r.pink_median_us:>9.0f} {r.pink_p99_us:>9.0f} {r.ratio:>9.2f}")
+              f"{r.pink_median_us:>9.0f} {r.pink_p99_us:>9.0f} {r.ratio:>9.2f} "
+              f"{_count(r.near_obstacles):>9} {_count(r.near_pairs):>10}")
+
+
+def growth(rows: Sequence[Row]) -> list[str]:
+    """One line per joint count and method run with several obstacle counts: the median
+    tick's growth from the fewest obstacles to each larger count, with the near counts
+    beside it (the issue's target reads this growth with most obstacles beyond d_i)."""
+    lines = []
+    groups: dict[tuple[int, str], list[Row]] = {}
+    for r in rows:
+        groups.setdefault((r.joints, r.method), []).append(r)
+    for (joints, method), group in groups.items():
+        group = sorted(group, key=lambda r: r.obstacles)
+        base = group[0]
+        for r in group[1:]:
+            lines.append(f"{joints} joints, {method}: {base.obstacles} -> {r.obstacles} obstacles, tick "
+                         f"{r.median_us / base.median_us:.2f}x ({base.median_us:.0f} -> {r.median_us:.0f} µs); "
+                         f"near obstacles {_count(base.near_obstacles)} -> {_count(r.near_obstacles)}, "
+                         f"near pairs {_count(base.near_pairs)} -> {_count(r.near_pairs)}")
+    return lines
 
 
 def plot(rows: Sequence[Row], obstacles: int, path: Path, ticks: int, solver: str) -> None:
@@ -439,14 +495,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         for (count, method), runner in ours.items():
             timing = runner.timing()
             rows.append(Row(joints, count, method, timing.median_us, timing.p99_us, pink_timing.median_us,
-                            timing.median_us / pink_timing.median_us, pink_timing.p99_us))
+                            timing.median_us / pink_timing.median_us, pink_timing.p99_us,
+                            timing.near_obstacles, timing.near_pairs))
             progress(f"N={joints:3d} O={count:3d} {method}: median {timing.median_us:.0f} µs, "
                      f"p99 {timing.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
-                     f"{timing.ee_error_max_m * 1e3:.2f} mm, clearance min {timing.clearance_min_m * 1e3:.1f} mm")
+                     f"{timing.ee_error_max_m * 1e3:.2f} mm, clearance min {timing.clearance_min_m * 1e3:.1f} mm, "
+                     f"near obstacles {_count(timing.near_obstacles)}, near pairs {_count(timing.near_pairs)}")
     if args.json:
-        print(json.dumps([asdict(r) for r in rows], indent=1))
+        # a count with nothing recorded is null, not JSON's invalid NaN
+        print(json.dumps([{k: None if isinstance(v, float) and math.isnan(v) else v
+                           for k, v in asdict(r).items()} for r in rows], indent=1))
     else:
         print_table(rows, args.ticks, args.pink_solver)
+    # the growth with the obstacle count: after the table, or on stderr beside the JSON
+    for line in growth(rows):
+        print(line, file=sys.stderr if args.json else sys.stdout)
     if args.plot is not None:
         plot(rows, args.plot_obstacles, args.plot, args.ticks, args.pink_solver)
         print(f"wrote {args.plot}", file=sys.stderr)

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import importlib
+import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+import hyperik_pin as hk
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -38,3 +42,84 @@ def test_latency_slices_do_not_time_their_first_tick() -> None:
     step_latency.interleave([runner], ticks=5, warmup=2, rounds=2)
     assert runner.k == 8 + 2 + (1 + 3) + (1 + 2)  # the warm-up, then each slice's first
     assert runner.samples[4:] == [11.0, 12.0, 13.0, 15.0, 16.0]
+
+
+def test_latency_near_counts_are_recorded_with_the_timed_ticks() -> None:
+    """The near counts are taken after every tick of a timed slice (its untimed first
+    included, as its tip error is), never in an untimed run, and their medians reach the
+    timing; a runner without obstacles has none (nan)."""
+    step_latency = _step_latency()
+
+    class Counting(step_latency.Runner):
+        def tick(self) -> tuple[float, float, float]:
+            return 1e-6 * self.k, 0.0, 1.0
+
+        def near_counts(self) -> tuple[int, int]:
+            return self.k, 2 * self.k
+
+    runner = Counting()
+    runner.run(2, timed=False)
+    runner.run(3)
+    assert runner.near == [(3, 6), (4, 8), (5, 10), (6, 12)]
+    timing = runner.timing()
+    assert (timing.near_obstacles, timing.near_pairs) == (4.5, 9.0)
+
+    class Plain(step_latency.Runner):
+        def tick(self) -> tuple[float, float, float]:
+            return 1e-6, 0.0, 1.0
+
+    plain = Plain()
+    plain.run(3)
+    assert plain.near == []
+    assert math.isnan(plain.timing().near_obstacles) and math.isnan(plain.timing().near_pairs)
+
+
+def test_latency_growth_lines_compare_each_count_with_the_fewest() -> None:
+    """The growth summary divides each larger obstacle count's median by the smallest
+    count's, per joint count and method, whatever order the rows come in."""
+    step_latency = _step_latency()
+
+    def row(joints: int, obstacles: int, method: str, median: float, near: float):  # type: ignore[no-untyped-def]
+        return step_latency.Row(joints, obstacles, method, median, 2 * median, 100.0,
+                                median / 100.0, 150.0, near, 2 * near)
+
+    rows = [row(50, 100, "exact", 150.0, 10), row(50, 20, "exact", 100.0, 2),
+            row(50, 20, "hqp", 80.0, 2), row(13, 5, "exact", 40.0, 1),
+            row(50, 60, "exact", 120.0, 6)]
+    lines = step_latency.growth(rows)
+    assert len(lines) == 2  # hqp and 13 joints have one count each
+    assert lines[0].startswith("50 joints, exact: 20 -> 60 obstacles, tick 1.20x (100 -> 120 µs)")
+    assert lines[1].startswith("50 joints, exact: 20 -> 100 obstacles, tick 1.50x (100 -> 150 µs)")
+    assert lines[1].endswith("near obstacles 2 -> 10, near pairs 4 -> 20")
+
+
+def test_latency_near_counts_match_the_clearances_of_the_tick_start() -> None:
+    """``OurRunner.near_counts`` counts what its name says: on a 6-joint snake, after each
+    of several ticks, the obstacles and the (obstacle, link) pairs within d_i of the body
+    at the tick's start, checked against the benchmark's own numpy clearance
+    (:func:`body_clearance`, link by link) at that configuration."""
+    step_latency = _step_latency()
+    bench = step_latency.make_robot(6)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    target = step_latency.circle_target(kin.tip_position.copy())
+    obstacles = step_latency.scatter_obstacles(8, kin.segment_start, kin.segment_end, seed=1,
+                                               near_count=4)
+    runner = step_latency.OurRunner(bench, obstacles, "exact", target)
+    centers = np.array([o.center for o in obstacles])
+    radii = np.array([o.radius for o in obstacles])
+    influence = np.array([o.influence_distance for o in obstacles])
+    seen = set()
+    for _ in range(25):
+        q = runner.q.copy()
+        runner.tick()
+        runner.k += 1
+        kin.update(q)
+        starts, ends = kin.segment_start, kin.segment_end
+        per_link = np.stack([step_latency.body_clearance(centers, radii, starts[i:i + 1], ends[i:i + 1])
+                             for i in range(starts.shape[0])], axis=1)  # (O, L)
+        expected = (int(np.count_nonzero(per_link.min(axis=1) < influence)),
+                    int(np.count_nonzero(per_link < influence[:, None])))
+        assert runner.near_counts() == expected
+        seen.add(expected)
+    assert any(pairs > obstacles_near > 0 for obstacles_near, pairs in seen)  # pairs != obstacles
