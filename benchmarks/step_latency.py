@@ -244,7 +244,7 @@ class Runner:
         """``ticks`` ticks, recorded if ``timed``. A timed slice starts with one more tick,
         not recorded: the first tick after the collection here and the other runners'
         slices runs on cold caches (about 300 µs for our 13-joint tick of 30 µs, 420 for
-        pink's of 70, measured), and at one in 60 ticks (the defaults) it would be the p99,
+        pink's of 70, measured), and at one in 31 ticks (the defaults: 300 in 10 slices) it would be the p99,
         which would then time the switch between runners, not a control loop's tick. Its
         tip error and clearance are recorded (the run's sanity figures cover every tick of
         its slices), and so are its near counts (:meth:`near_counts`)."""
