@@ -247,7 +247,7 @@ class Runner:
         pink's of 70, measured), and at one in 31 ticks (the defaults: 300 in 10 slices) it would be the p99,
         which would then time the switch between runners, not a control loop's tick. Its
         tip error and clearance are recorded (the run's sanity figures cover every tick of
-        its slices), and so are its near counts (:meth:`near_counts`)."""
+        its slices); the near counts (:meth:`near_counts`) are those of the timed ticks."""
         gc.collect()
         for i in range(ticks + timed):
             elapsed, error, clearance = self.tick()
@@ -255,11 +255,11 @@ class Runner:
             if timed:
                 if i:
                     self.samples.append(elapsed)
+                    counts = self.near_counts()
+                    if counts is not None:
+                        self.near.append(counts)
                 self.errors.append(error)
                 self.clearances.append(clearance)
-                counts = self.near_counts()
-                if counts is not None:
-                    self.near.append(counts)
 
     def timing(self) -> Timing:
         return summarize(self.samples, self.errors, self.clearances, self.near)
@@ -279,7 +279,6 @@ class OurRunner(Runner):
                                         PoseTask(position_axes=(0, 2), gain=10.0))
         self.q = bench.q_nominal.copy()
         self.controller.check_start(self.q)  # no penetration at the start
-        self.influence = np.array([o.influence_distance for o in obstacles], dtype=float)
 
     def tick(self) -> tuple[float, float, float]:
         controller = self.controller
@@ -291,9 +290,10 @@ class OurRunner(Runner):
 
     def near_counts(self) -> tuple[int, int] | None:
         state = self.controller.last_state
-        if state is None or not self.influence.size:
+        influence = self.controller.distances.influence  # what the engine's near pairs used
+        if state is None or not influence.size:
             return None
-        return (int(np.count_nonzero(state.clearance < self.influence)),
+        return (int(np.count_nonzero(state.clearance < influence)),
                 int(state.pairs.near_pairs()[0].size))
 
 

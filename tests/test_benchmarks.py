@@ -6,6 +6,7 @@ import importlib
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,8 +27,9 @@ def test_latency_slices_do_not_time_their_first_tick() -> None:
     runners' slices), whose tip error and clearance it still records; untimed runs record
     nothing; the tick count runs on through all."""
     step_latency = _step_latency()
+    runner_class: Any = step_latency.Runner
 
-    class Counting(step_latency.Runner):
+    class Counting(runner_class):
         def tick(self) -> tuple[float, float, float]:
             return float(self.k), 0.1 * self.k, 1.0
 
@@ -45,12 +47,13 @@ def test_latency_slices_do_not_time_their_first_tick() -> None:
 
 
 def test_latency_near_counts_are_recorded_with_the_timed_ticks() -> None:
-    """The near counts are taken after every tick of a timed slice (its untimed first
-    included, as its tip error is), never in an untimed run, and their medians reach the
-    timing; a runner without obstacles has none (nan)."""
+    """The near counts are taken after every timed tick (not after a slice's untimed
+    first, nor in an untimed run), and their medians reach the timing; a runner without
+    obstacles has none (nan)."""
     step_latency = _step_latency()
+    runner_class: Any = step_latency.Runner
 
-    class Counting(step_latency.Runner):
+    class Counting(runner_class):
         def tick(self) -> tuple[float, float, float]:
             return 1e-6 * self.k, 0.0, 1.0
 
@@ -60,11 +63,13 @@ def test_latency_near_counts_are_recorded_with_the_timed_ticks() -> None:
     runner = Counting()
     runner.run(2, timed=False)
     runner.run(3)
-    assert runner.near == [(3, 6), (4, 8), (5, 10), (6, 12)]
+    assert runner.near == [(4, 8), (5, 10), (6, 12)]
+    runner.run(2)
+    assert runner.near[3:] == [(8, 16), (9, 18)]
     timing = runner.timing()
-    assert (timing.near_obstacles, timing.near_pairs) == (4.5, 9.0)
+    assert (timing.near_obstacles, timing.near_pairs) == (6.0, 12.0)
 
-    class Plain(step_latency.Runner):
+    class Plain(runner_class):
         def tick(self) -> tuple[float, float, float]:
             return 1e-6, 0.0, 1.0
 
@@ -93,11 +98,13 @@ def test_latency_growth_lines_compare_each_count_with_the_fewest() -> None:
     assert lines[1].endswith("near obstacles 2 -> 10, near pairs 4 -> 20")
 
 
-def test_latency_near_counts_match_the_clearances_of_the_tick_start() -> None:
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str) -> None:
     """``OurRunner.near_counts`` counts what its name says: on a 6-joint snake, after each
     of several ticks, the obstacles and the (obstacle, link) pairs within d_i of the body
     at the tick's start, checked against the benchmark's own numpy clearance
-    (:func:`body_clearance`, link by link) at that configuration."""
+    (:func:`body_clearance`, link by link) at that configuration; for both compiled paths
+    of the controller (``exact``'s and ``hqp``'s)."""
     step_latency = _step_latency()
     bench = step_latency.make_robot(6)
     kin = hk.Kinematics(bench.robot)
@@ -105,7 +112,7 @@ def test_latency_near_counts_match_the_clearances_of_the_tick_start() -> None:
     target = step_latency.circle_target(kin.tip_position.copy())
     obstacles = step_latency.scatter_obstacles(8, kin.segment_start, kin.segment_end, seed=1,
                                                near_count=4)
-    runner = step_latency.OurRunner(bench, obstacles, "exact", target)
+    runner = step_latency.OurRunner(bench, obstacles, method, target)
     centers = np.array([o.center for o in obstacles])
     radii = np.array([o.radius for o in obstacles])
     influence = np.array([o.influence_distance for o in obstacles])
