@@ -98,15 +98,15 @@ class Timing:
         clearance_min_m: Smallest clearance over the timed ticks [m] (``inf``: none, pink).
         near_obstacles, near_pairs: Medians over the timed ticks of the obstacles within
             d_i of the body and of the (obstacle, link) pairs within d_i, at each tick's
-            start (``nan``: none recorded, pink).
+            start (``nan`` for a runner without obstacles: pink).
     """
 
     median_us: float
     p99_us: float
     ee_error_max_m: float
     clearance_min_m: float
-    near_obstacles: float = math.nan
-    near_pairs: float = math.nan
+    near_obstacles: float
+    near_pairs: float
 
 
 @dataclass(frozen=True)
@@ -122,8 +122,8 @@ class Row:
     pink_median_us: float
     ratio: float
     pink_p99_us: float
-    near_obstacles: float = math.nan
-    near_pairs: float = math.nan
+    near_obstacles: float
+    near_pairs: float
 
 
 @dataclass(frozen=True)
@@ -149,14 +149,18 @@ def make_robot(joints: int) -> BenchRobot:
     return BenchRobot(joints, urdf, robot, np.full(joints, angle))
 
 
-def body_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
-    """Clearance of spheres to the capsule links (eqs. 3.5-3.6): min over links, shape (O,) [m]."""
+def pair_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
+    """Clearance of every (sphere, capsule link) pair (eqs. 3.5-3.6), shape (O, L) [m]."""
     v = ends - starts  # (L, 3)
     w = centers[:, None, :] - starts[None]  # (O, L, 3)
     t = np.clip(np.einsum("olk,lk->ol", w, v) / np.einsum("lk,lk->l", v, v), 0.0, 1.0)
     closest = starts[None] + t[..., None] * v[None]
-    dist = np.linalg.norm(centers[:, None, :] - closest, axis=2)
-    return np.min(dist, axis=1) - radii - LINK_RADIUS
+    return np.linalg.norm(centers[:, None, :] - closest, axis=2) - radii[:, None] - LINK_RADIUS
+
+
+def body_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
+    """Clearance of spheres to the whole body: :func:`pair_clearance`'s minimum over links, (O,) [m]."""
+    return np.min(pair_clearance(centers, radii, starts, ends), axis=1)
 
 
 def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: int,
@@ -211,7 +215,7 @@ def circle_target(start: FloatArray) -> TargetFunction:
 
 
 def summarize(samples: list[float], errors: list[float], clearances: list[float],
-              near: list[tuple[int, int]] | None = None) -> Timing:
+              near: list[tuple[int, int]]) -> Timing:
     ticks = np.asarray(samples) * 1e6
     counts = np.asarray(near, dtype=float).reshape(-1, 2) if near else np.full((1, 2), math.nan)
     return Timing(float(np.median(ticks)), float(np.percentile(ticks, 99)),
@@ -244,10 +248,11 @@ class Runner:
         """``ticks`` ticks, recorded if ``timed``. A timed slice starts with one more tick,
         not recorded: the first tick after the collection here and the other runners'
         slices runs on cold caches (about 300 µs for our 13-joint tick of 30 µs, 420 for
-        pink's of 70, measured), and at one in 31 ticks (the defaults: 300 in 10 slices) it would be the p99,
-        which would then time the switch between runners, not a control loop's tick. Its
-        tip error and clearance are recorded (the run's sanity figures cover every tick of
-        its slices); the near counts (:meth:`near_counts`) are those of the timed ticks."""
+        pink's of 70, measured), and at one in 31 ticks (the defaults: 300 in 10 slices)
+        it would be the p99, which would then time the switch between runners, not a
+        control loop's tick. Its tip error and clearance are recorded (the run's sanity
+        figures cover every tick of its slices); the near counts (:meth:`near_counts`) are
+        those of the timed ticks."""
         gc.collect()
         for i in range(ticks + timed):
             elapsed, error, clearance = self.tick()
@@ -350,11 +355,6 @@ def interleave(runners: Sequence[Runner], ticks: int, warmup: int, rounds: int) 
 
 
 # ------------------------------------------------------------------------ output
-def _count(value: float) -> str:
-    """A near count's median for the table ("-": none, pink)."""
-    return "-" if math.isnan(value) else f"{value:g}"
-
-
 def print_table(rows: Sequence[Row], ticks: int, solver: str) -> None:
     print(f"tick = step + integrate, {ticks} ticks; pink: target + solve_ik ({solver}) + integrate_inplace; [µs]; "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; near: medians of the "
@@ -366,7 +366,7 @@ def print_table(rows: Sequence[Row], ticks: int, solver: str) -> None:
     for r in rows:
         print(f"{r.joints:>6} {r.obstacles:>5} {r.method:>10} {r.median_us:>9.0f} {r.p99_us:>9.0f} "
               f"{r.pink_median_us:>9.0f} {r.pink_p99_us:>9.0f} {r.ratio:>9.2f} "
-              f"{_count(r.near_obstacles):>9} {_count(r.near_pairs):>10}")
+              f"{r.near_obstacles:>9g} {r.near_pairs:>10g}")
 
 
 def growth(rows: Sequence[Row]) -> list[str]:
@@ -383,8 +383,8 @@ def growth(rows: Sequence[Row]) -> list[str]:
         for r in group[1:]:
             lines.append(f"{joints} joints, {method}: {base.obstacles} -> {r.obstacles} obstacles, tick "
                          f"{r.median_us / base.median_us:.2f}x ({base.median_us:.0f} -> {r.median_us:.0f} µs); "
-                         f"near obstacles {_count(base.near_obstacles)} -> {_count(r.near_obstacles)}, "
-                         f"near pairs {_count(base.near_pairs)} -> {_count(r.near_pairs)}")
+                         f"near obstacles {base.near_obstacles:g} -> {r.near_obstacles:g}, "
+                         f"near pairs {base.near_pairs:g} -> {r.near_pairs:g}")
     return lines
 
 
@@ -500,11 +500,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress(f"N={joints:3d} O={count:3d} {method}: median {timing.median_us:.0f} µs, "
                      f"p99 {timing.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
                      f"{timing.ee_error_max_m * 1e3:.2f} mm, clearance min {timing.clearance_min_m * 1e3:.1f} mm, "
-                     f"near obstacles {_count(timing.near_obstacles)}, near pairs {_count(timing.near_pairs)}")
+                     f"near obstacles {timing.near_obstacles:g}, near pairs {timing.near_pairs:g}")
     if args.json:
-        # a count with nothing recorded is null, not JSON's invalid NaN
-        print(json.dumps([{k: None if isinstance(v, float) and math.isnan(v) else v
-                           for k, v in asdict(r).items()} for r in rows], indent=1))
+        print(json.dumps([asdict(r) for r in rows], indent=1))
     else:
         print_table(rows, args.ticks, args.pink_solver)
     # the growth with the obstacle count: after the table, or on stderr beside the JSON

@@ -103,7 +103,7 @@ def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str)
     """``OurRunner.near_counts`` counts what its name says: on a 6-joint snake, after each
     of several ticks, the obstacles and the (obstacle, link) pairs within d_i of the body
     at the tick's start, checked against the benchmark's own numpy clearance
-    (:func:`body_clearance`, link by link) at that configuration; for both compiled paths
+    (:func:`pair_clearance`) at that configuration; for both compiled paths
     of the controller (``exact``'s and ``hqp``'s)."""
     step_latency = _step_latency()
     bench = step_latency.make_robot(6)
@@ -123,8 +123,7 @@ def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str)
         runner.k += 1
         kin.update(q)
         starts, ends = kin.segment_start, kin.segment_end
-        per_link = np.stack([step_latency.body_clearance(centers, radii, starts[i:i + 1], ends[i:i + 1])
-                             for i in range(starts.shape[0])], axis=1)  # (O, L)
+        per_link = step_latency.pair_clearance(centers, radii, starts, ends)  # (O, L)
         expected = (int(np.count_nonzero(per_link.min(axis=1) < influence)),
                     int(np.count_nonzero(per_link < influence[:, None])))
         assert runner.near_counts() == expected
