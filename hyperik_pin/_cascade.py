@@ -154,12 +154,14 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
             j += 1
     lower_b, upper_b = lower[bounded], upper[bounded]
     x = np.zeros(n)
-    basis = np.zeros((2 * n + in_c.shape[0], n))  # R's rows (at most n; room for rounding)
+    # R's rows (at most n; room for rounding) and the kept rows: only basis[:r] and the
+    # kept [:nk] are read, so neither is zeroed (50 KB at 50 joints, most of L1)
+    basis = np.empty((2 * n + in_c.shape[0], n))
     r = 0
-    kept_matrix = np.zeros((in_c.shape[0], n))
-    kept_lower = np.zeros(in_c.shape[0])
-    kept_upper = np.zeros(in_c.shape[0])
-    kept_scale = np.zeros(in_c.shape[0])
+    kept_matrix = np.empty((in_c.shape[0], n))
+    kept_lower = np.empty(in_c.shape[0])
+    kept_upper = np.empty(in_c.shape[0])
+    kept_scale = np.empty(in_c.shape[0])
     nk = 0
     for k in range(n_levels + 1):
         id_off[k + 1] = id_off[k]
