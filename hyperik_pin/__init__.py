@@ -17,6 +17,7 @@ from .exceptions import (
     UnknownBackendError,
     UnknownKeyError,
     UnknownSolverError,
+    VelocityError,
     XacroError,
 )
 from .kinematics import Kinematics
@@ -60,6 +61,7 @@ __all__ = [
     "UnknownBackendError",
     "UnknownKeyError",
     "UnknownSolverError",
+    "VelocityError",
     "XacroError",
     "available_solvers",
     "get_solver",

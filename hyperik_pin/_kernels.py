@@ -297,20 +297,38 @@ def _euler_into(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
         raise ValueError("euler step: q, qdot, lower, upper and the output must have one length")
     for i in range(n):
         x = q[i] + qdot[i] * dt
-        if not x >= lower[i]:  # np.maximum: NaN wins
-            x = lower[i] if not math.isnan(x) else x
-        if not x <= upper[i]:
-            x = upper[i] if not math.isnan(x) else x
+        # a joint already past a limit (a measured q) may stay past it, never go further
+        low = q[i] if q[i] < lower[i] else lower[i]
+        high = q[i] if q[i] > upper[i] else upper[i]
+        if not x >= low:  # np.maximum: NaN wins
+            x = low if not math.isnan(x) else x
+        if not x <= high:
+            x = high if not math.isnan(x) else x
         out[i] = x
 
 
 @njit(cache=True)
 def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
                upper: np.ndarray) -> np.ndarray:
-    """``np.minimum(np.maximum(q + qdot dt, lower), upper)`` of (n,) vectors
-    (``Controller.integrate``; a NaN stays NaN, as with numpy)."""
+    """``q + qdot dt`` of (n,) vectors clipped to the limits, ``np.minimum(np.maximum(q +
+    qdot dt, min(lower, q)), max(upper, q))``: a joint past a limit (a measured ``q``)
+    is not moved onto it, only kept from going further past (a NaN stays NaN, as with
+    numpy)."""
     out = np.empty(q.shape[0])
     _euler_into(q, qdot, dt, lower, upper, out)
+    return out
+
+
+@njit(cache=True)
+def checked_euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+                       upper: np.ndarray) -> np.ndarray:
+    """:func:`euler_step` of a finite ``q`` and ``qdot`` (``Controller.integrate``); a
+    non-finite entry of either raises ValueError (in the same loop: no cost otherwise)."""
+    out = np.empty(q.shape[0])
+    _euler_into(q, qdot, dt, lower, upper, out)
+    for i in range(out.shape[0]):  # the inputs: an infinite rate would be clipped finite
+        if not (math.isfinite(q[i]) and math.isfinite(qdot[i])):
+            raise ValueError("euler step: q and qdot must be finite")
     return out
 
 
@@ -321,6 +339,15 @@ def same_values(x: np.ndarray, y: np.ndarray) -> bool:
         if not x[i] == y[i]:
             return False
     return True
+
+
+@njit(cache=True)
+def past_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+    """Is a joint of ``q`` (n,) below ``lower`` or above ``upper`` (n,, ``±inf``: none)?"""
+    for i in range(q.shape[0]):
+        if q[i] < lower[i] or q[i] > upper[i]:
+            return True
+    return False
 
 
 #: :func:`measured_state` codes: the measured q is not finite; it is finite; it is finite
@@ -1583,6 +1610,9 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
                  ) -> np.ndarray:
     """Velocity bounds and activations of :meth:`hyperik_pin.tasks.JointLimitTask.bounds`.
 
+    Every bound is within ``±max_velocity``, also for a ``q`` past a limit (a measured
+    one): that joint gets the velocity back toward its range, at most ``max_velocity``.
+
     Args:
         q: Joint angles (n,) [rad].
         lower_limit, upper_limit, middle: The limits and their middle, 0 where unlimited.
@@ -1610,10 +1640,13 @@ def joint_bounds(q: np.ndarray, lower_limit: np.ndarray, upper_limit: np.ndarray
         if limited[i]:  # never step past a limit (Euler step, eq. 2.3)
             hi = min(hi, _cap(q[i], upper_limit[i], dt, -np.inf))
             lo = max(lo, _cap(q[i], lower_limit[i], dt, np.inf))
-        if lo > hi:  # narrow range or a start on the limit: meet inside the range
+        if lo > hi:  # narrow range, a start on the limit or past it: meet inside the range
             push = -gain * (q[i] - middle[i])
             meet = min(max(push, (lower_limit[i] - q[i]) / dt), (upper_limit[i] - q[i]) / dt)
-            lo = hi = meet
+            # within the velocity bound: a q past a limit returns at up to max_velocity,
+            # over as many ticks as that takes (inside the range 0 is in both intervals,
+            # so the clamp keeps the step inside the range)
+            lo = hi = min(max(meet, -max_velocity), max_velocity)
         if locked[i]:
             lo = hi = 0.0
         table[0, i], table[1, i], table[2, i] = lo, hi, max(h_up, h_lo)

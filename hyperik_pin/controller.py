@@ -19,16 +19,17 @@ from ._kernels import (
     all_finite,
     axes_distance,
     both_finite,
+    checked_euler_step,
     closing_in,
-    euler_step,
     joint_bounds,
     measured_state,
+    past_limits,
     recursive_tick,
     same_values,
     stack_rows,
 )
 from ._records import ArrayBlocks, record
-from .exceptions import ConfigError, SolverError, StartStateError, TargetError
+from .exceptions import ConfigError, SolverError, StartStateError, TargetError, VelocityError
 from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState, PairDistances
@@ -208,6 +209,9 @@ class TickReport:
             obstacle level is not being kept (joint bounds forbid it, or the method does
             not enforce obstacles). ``level_status["obstacles"]`` is then ``infeasible``.
         level_status: Status of each level by name (``joint_limits``, ``obstacles``, ...).
+            ``joint_limits`` is ``degraded`` while the measured q is past a joint's limit
+            (measurement noise, a push): that joint returns toward its range at no more
+            than the joint task's ``max_velocity``, over as many ticks as it takes.
         step_scale: The factor the step check scaled qdot by (1 = not scaled; then every
             level below the obstacles is ``degraded``).
     """
@@ -287,6 +291,9 @@ class Controller:
         self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
         self._landed: tuple[FloatArray, ObstacleState] | None = None
+        #: The measured q was past a joint limit at this tick's start (``joint_limits`` is
+        #: then reported ``degraded``).
+        self._past_limit = False
         #: :meth:`step` may form its rows in one compiled call (see :attr:`compiled_rows`);
         #: ``False`` makes every tick take :meth:`build_problem`.
         self.use_compiled_rows = True
@@ -427,9 +434,22 @@ class Controller:
         if code == Q_LANDED:
             assert landed is not None
             state = landed[1]  # the step check left the kinematics and distances here
+            if self._past_limit:  # a step lands past a limit only on its way back to it
+                joints = self.joint_task
+                self._past_limit = bool(past_limits(q, joints.lower, joints.upper))
         else:
             kin.update(q)
             state = self.distances.state(kin.segment_start, kin.segment_end)
+            joints = self.joint_task
+            past = bool(past_limits(q, joints.lower, joints.upper))
+            if past and not self._past_limit:
+                outside = np.flatnonzero((q < joints.lower) | (q > joints.upper))
+                logger.warning("t=%.4f: measured q past a joint limit (%s); returning at up to "
+                               "%g rad/s, joint_limits degraded", t,
+                               ", ".join(f"{self.robot.joint_names[i]} {q[i]:.4f} not in "
+                                         f"[{joints.lower[i]:.4f}, {joints.upper[i]:.4f}]"
+                                         for i in outside[:4]), joints.max_velocity)
+            self._past_limit = past
         target_pos, target_vel = self.target(t)
         target_pos = np.asarray(target_pos, dtype=float)
         target_vel = np.asarray(target_vel, dtype=float)
@@ -678,6 +698,8 @@ class Controller:
                     statuses[name] = "degraded"
         if infeasible:
             statuses["obstacles"] = "infeasible"
+        if self._past_limit:  # the measured q was past a limit: not all of it is kept
+            statuses["joint_limits"] = "degraded"
         elapsed = time.perf_counter() - start
         return qdot, record(TickReport, {
             "t": t, "tip_position": tip, "target_position": target_pos.copy(), "ee_error": err,
@@ -779,10 +801,37 @@ class Controller:
                                np.ascontiguousarray(qdot, dtype=float), float(self.settings.dt)))
 
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
-        """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding."""
+        """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding; a
+        joint already past a limit (a measured ``q``) is kept from going further past it,
+        not moved onto it (:func:`hyperik_pin._kernels.euler_step`).
+
+        Raises:
+            StartStateError: ``q`` is not ``nv`` finite angles.
+            VelocityError: ``qdot`` is not ``nv`` finite velocities.
+        """
         q = np.asarray(q, dtype=float)
         qdot = np.asarray(qdot, dtype=float)
         lower, upper = self.robot.lower, self.robot.upper
-        if q.shape == qdot.shape == lower.shape:  # one compiled loop
-            return euler_step(q, qdot, float(self.settings.dt), lower, upper)
-        return np.minimum(np.maximum(q + qdot * self.settings.dt, lower), upper)
+        if q.shape == qdot.shape == lower.shape:  # one compiled loop, which checks finiteness
+            try:
+                return checked_euler_step(q, qdot, float(self.settings.dt), lower, upper)
+            except ValueError:
+                pass  # said below
+        self._integrate_error(q, qdot)
+        raise VelocityError(f"integrate: cannot step q (shape {q.shape}) with qdot (shape "
+                            f"{qdot.shape})")
+
+    def _integrate_error(self, q: FloatArray, qdot: FloatArray) -> None:
+        """Raise the error that :meth:`integrate`'s ``q`` or ``qdot`` deserves."""
+        n, names = self.robot.nv, self.robot.joint_names
+        for value, what, error in ((q, "angles", StartStateError),
+                                   (qdot, "velocities", VelocityError)):
+            name = "q" if error is StartStateError else "qdot"
+            if value.shape != (n,):
+                raise error(f"integrate: {name} must be {n} finite {what}, got shape "
+                            f"{value.shape}")
+            bad = np.flatnonzero(~np.isfinite(value))
+            if bad.size:
+                i = int(bad[0])
+                raise error(f"integrate: {name} must be {n} finite {what}: {name}[{i}] "
+                            f"(joint {names[i]!r}) is {value[i]}")

@@ -57,6 +57,10 @@ class TargetError(HyperIKError):
     """A target is unusable (non-finite, wrong shape, or out of reach)."""
 
 
+class VelocityError(HyperIKError):
+    """A joint velocity handed to the controller is unusable (wrong shape, not finite)."""
+
+
 class SolverError(HyperIKError):
     """A solver failed or was asked for something it cannot do."""
 

@@ -435,6 +435,26 @@ def test_start_state_errors_in_the_python_api(snake5: hk.RobotModel) -> None:
     controller.check_start(-np.array(LIMITS5))
 
 
+def test_integrate_refuses_a_bad_q_or_qdot(snake5: hk.RobotModel) -> None:
+    """A wrong shape, a NaN or an infinity in q or qdot: an error naming the joint, not
+    numpy's broadcasting message nor a silently NaN (or clipped infinite) q."""
+    controller = hk.Controller(snake5, (), _constant([1.0, 0.0, 1.0]))
+    q = np.zeros(5)
+    with pytest.raises(hk.VelocityError, match=r"qdot must be 5 finite velocities, got shape \(4,\)"):
+        controller.integrate(q, np.zeros(4))
+    with pytest.raises(StartStateError, match=r"q must be 5 finite angles, got shape \(6,\)"):
+        controller.integrate(np.zeros(6), np.zeros(5))
+    with pytest.raises(hk.VelocityError, match=r"qdot\[2\] \(joint 'joint_3'\) is nan"):
+        controller.integrate(q, np.array([0.0, 0.0, np.nan, 0.0, 0.0]))
+    # an infinite rate on a limited joint would otherwise be clipped onto the limit
+    with pytest.raises(hk.VelocityError, match=r"qdot\[1\] \(joint 'joint_2'\) is inf"):
+        controller.integrate(q, np.array([0.0, np.inf, 0.0, 0.0, 0.0]))
+    with pytest.raises(StartStateError, match=r"q\[4\] \(joint 'joint_5'\) is -inf"):
+        controller.integrate(np.array([0.0, 0.0, 0.0, 0.0, -np.inf]), np.zeros(5))
+    np.testing.assert_array_equal(controller.integrate(q, np.ones(5)),
+                                  np.full(5, controller.settings.dt))
+
+
 def test_penetrating_start_in_the_python_api(snake5: hk.RobotModel) -> None:
     sphere = hk.Obstacle("blob", "repulsive_sphere", np.array([0.25, 0.0, 0.0]), 0.05, 0.1,
                          radius=0.1)

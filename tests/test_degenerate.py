@@ -392,6 +392,59 @@ def test_yaml_locks_that_degrade_tracking(tmp_path: Path) -> None:
     assert locked.summary()["joint_limit_violation_max_rad"] == 0.0
 
 
+@pytest.mark.parametrize("method", GUARDED)
+def test_a_measured_q_past_a_limit_returns_within_the_velocity_bound(
+        method: str, caplog: pytest.LogCaptureFixture) -> None:
+    """Joint 2 measured 0.3 rad past its lower limit (a push, a bad encoder reading): it
+    returns toward its range at no more than max_velocity (before, the bounds met at the
+    one-tick return, 30x the bound here), is never moved onto the limit by integrate nor
+    further past it, and the report says ``joint_limits`` ``degraded`` until it is back;
+    one warning at the start of the episode."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    controller = scenario.controller(method)
+    dt, joint = controller.settings.dt, 1
+    lower, upper = controller.joint_task.lower, controller.joint_task.upper
+    q = scenario.q0.copy()
+    q[joint] = lower[joint] - 0.3
+    caplog.set_level("WARNING", logger="hyperik_pin.controller")
+    back = None
+    for k, t in enumerate(scenario.times()[:40]):
+        qdot, report = controller.step(q, float(t))
+        past = q[joint] < lower[joint]
+        assert np.all(np.isfinite(qdot)) and np.max(np.abs(qdot)) <= VMAX + 1e-12
+        assert report.level_status["joint_limits"] == ("degraded" if past else "ok")
+        q_next = controller.integrate(q, qdot)
+        others = np.arange(q.size) != joint
+        assert np.all(q_next[others] >= lower[others]) and np.all(q_next[others] <= upper[others])
+        if past:
+            assert 0.0 < qdot[joint] <= VMAX
+            assert q_next[joint] == q[joint] + qdot[joint] * dt or q_next[joint] == lower[joint]
+        elif back is None:
+            back = k
+        q = q_next
+    assert back is not None and back >= math.ceil(0.3 / (VMAX * dt))  # no faster than VMAX
+    assert back <= math.ceil(0.3 / (VMAX * dt)) + 3  # nor much slower
+    assert lower[joint] <= q[joint] <= upper[joint]
+    warned = [r for r in caplog.records if "past a joint limit" in r.getMessage()]
+    assert len(warned) == 1 and "joint_2" in warned[0].getMessage()
+
+
+def test_euler_step_leaves_a_joint_past_a_limit_where_it_is_going() -> None:
+    """``euler_step`` clips to the limits against rounding, but a joint already past one
+    is only kept from going further past it (not moved onto it); NaN stays NaN."""
+    from hyperik_pin._kernels import euler_step
+
+    lower, upper = np.array([-1.0, -1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0, 1.0])
+    q = np.array([-1.5, 1.5, 0.99, -1.5])
+    qdot = np.array([10.0, 10.0, 10.0, np.nan])
+    out = euler_step(q, qdot, 0.01, lower, upper)
+    assert out[0] == -1.4  # on its way back, not onto the limit
+    assert out[1] == 1.5  # not further past
+    assert out[2] == 1.0  # the clip at a limit
+    assert np.isnan(out[3])
+    np.testing.assert_array_equal(euler_step(q, -qdot, 0.01, lower, upper)[:3], [-1.5, 1.4, 0.89])
+
+
 @pytest.mark.parametrize("method", ["exact", "hqp", "successive", "pinv"])
 def test_noise_on_the_measured_q_keeps_the_limits(tmp_path: Path, method: str) -> None:
     """Noise of 0.05 rad on a start 0.01 rad inside joint 3's limit (0.95)."""

@@ -556,6 +556,7 @@ def _reference_bounds(task, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.nd
     lower = np.where(limited, np.maximum(lower, cap(lo_pos, np.inf)), lower)
     crossed = lower > upper
     meet = np.clip(-task.gain * (q - 0.5 * (lo_pos + hi_pos)), (lo_pos - q) / dt, (hi_pos - q) / dt)
+    meet = np.clip(meet, -task.max_velocity, task.max_velocity)  # a q past a limit
     lower, upper = np.where(crossed, meet, lower), np.where(crossed, meet, upper)
     if task.locked is not None:
         lower, upper = np.where(task.locked, 0.0, lower), np.where(task.locked, 0.0, upper)
@@ -587,9 +588,20 @@ def test_compiled_joint_bounds_equal_the_numpy_bounds(activation: str, seed: int
     want = _reference_bounds(task, q, dt)
     for a, b in zip((got.lower, got.upper, got.activation), want, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
-    limited = np.isfinite(lower) & ~locked  # and no step passes a limit (unless locked there)
-    assert np.all(q[limited] + got.upper[limited] * dt <= upper[limited] + 1e-12)
-    assert np.all(q[limited] + got.lower[limited] * dt >= lower[limited] - 1e-12)
+    # every bound within the velocity bound, also for a q past a limit
+    vmax = task.max_velocity
+    assert np.all(np.abs(got.lower) <= vmax) and np.all(np.abs(got.upper) <= vmax)
+    limited = np.isfinite(lower) & ~locked
+    inside = limited & (q >= lower) & (q <= upper)  # no step passes a limit
+    assert np.all(q[inside] + got.upper[inside] * dt <= upper[inside] + 1e-12)
+    assert np.all(q[inside] + got.lower[inside] * dt >= lower[inside] - 1e-12)
+    below, above = limited & (q < lower), limited & (q > upper)  # back toward the range
+    assert below.any() and above.any()
+    # in one step if the velocity bound allows it, else at the velocity bound
+    assert np.all(got.lower[below] >= np.minimum((lower[below] - q[below]) / dt, vmax) - 1e-12)
+    assert np.all(got.upper[above] <= np.maximum((upper[above] - q[above]) / dt, -vmax) + 1e-12)
+    assert np.all(q[below] + got.upper[below] * dt <= upper[below])
+    assert np.all(q[above] + got.lower[above] * dt >= lower[above])
 
 
 def test_raised_cosine_skips_the_cosine_with_the_same_bits() -> None:

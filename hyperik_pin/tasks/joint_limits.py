@@ -88,9 +88,11 @@ class JointLimitTask:
         Per joint, with :math:`h^\pm` the activation of the distance to each limit over
         the band: :math:`(h^- - 1)\dot q_{max} \le \dot q \le (1 - h^+)\dot q_{max}`,
         capped so that the Euler step never passes a limit; where the two cross (a range
-        narrower than a step, a start on a limit) both become the push toward the middle,
-        clipped to the range; locked joints get zero. One compiled loop
-        (:func:`hyperik_pin._kernels.joint_bounds`).
+        narrower than a step, a start on a limit or past it) both become the push toward
+        the middle, clipped to the range and then to :math:`\pm\dot q_{max}`: a joint
+        measured past a limit returns toward its range at no more than ``max_velocity``
+        (``Controller.step`` then reports the ``joint_limits`` level ``degraded``); locked
+        joints get zero. One compiled loop (:func:`hyperik_pin._kernels.joint_bounds`).
         """
         limited, lo_pos, hi_pos, mid, band_safe, locked = self._fixed
         q = np.ascontiguousarray(q, dtype=float)
