@@ -84,7 +84,7 @@ class Reader:
         if name not in self.data:
             near = difflib.get_close_matches(name, [str(k) for k in self.data], n=1)
             if near and near[0] != name:
-                raise UnknownKeyError(self.path, self._k(near[0]), [name])
+                raise UnknownKeyError(self.path, self._k(near[0]), [name], required=name)
             raise self.fail(name, "required key is missing")
         return self.data[name]
 

@@ -125,12 +125,12 @@ class ControllerSettings:
             raise ConfigError("<settings>", "controller.obstacle_safety_fraction",
                               f"must be in [0, 1] (d_s = fraction * d_m <= d_m), got "
                               f"{self.obstacle_safety_fraction!r}")
-        from .solvers.qp_backends import known_backends
+        from .solvers.qp_backends import describe_backends, known_backends
 
         if self.qp_backend not in known_backends():
             raise ConfigError("<settings>", "controller.qp_backend",
                               f"unknown QP backend {self.qp_backend!r}; valid backends: "
-                              f"{', '.join(known_backends())}")
+                              f"{describe_backends()}")
         for name, valid in SETTING_CHOICES.items():
             if getattr(self, name) not in valid:
                 raise ConfigError("<settings>", f"controller.{name}",

@@ -29,12 +29,18 @@ class ConfigError(HyperIKError):
 class UnknownKeyError(ConfigError):
     """A key that the schema does not know, with the nearest valid one."""
 
-    def __init__(self, path: str, key: str, valid: Iterable[str]) -> None:
+    def __init__(self, path: str, key: str, valid: Iterable[str],
+                 required: str | None = None) -> None:
+        """``required``: the key is a misspelling of this required key, which is missing
+        (``valid`` then holds it alone, and the message says it is required rather than
+        listing it as the only valid key)."""
         valid = sorted(valid)
         leaf = key.rsplit(".", 1)[-1]
         near = difflib.get_close_matches(leaf, valid, n=1)
         hint = f" (did you mean {near[0]!r}?)" if near else ""
-        super().__init__(path, key, f"unknown key{hint}; valid keys: {', '.join(valid)}")
+        rest = (f"{required!r} is required here and missing" if required is not None
+                else f"valid keys: {', '.join(valid)}")
+        super().__init__(path, key, f"unknown key{hint}; {rest}")
 
 
 class ModelError(HyperIKError):
@@ -85,6 +91,8 @@ class BackendNotInstalledError(SolverError):
 class UnknownBackendError(SolverError):
     """No QP backend of that name exists."""
 
-    def __init__(self, backend: str, valid: Iterable[str]) -> None:
+    def __init__(self, backend: str, valid: str) -> None:
+        """``valid``: the valid names as :func:`hyperik_pin.solvers.qp_backends.describe_backends`
+        words them (the installed ones first)."""
         self.backend = backend
-        super().__init__(f"unknown QP backend {backend!r}; valid backends: {', '.join(sorted(valid))}")
+        super().__init__(f"unknown QP backend {backend!r}; valid backends: {valid}")

@@ -135,8 +135,12 @@ def _read_robot(r: Reader, base: Path) -> RobotModel:
         raise r.fail(key, str(exc)) from None
     if r.has("limits"):
         lim = r.vector("limits", robot.nv, allow_none=True)
-        if np.any(lim[~np.isnan(lim)] <= 0):
-            raise r.fail("limits", "each limit L means [-L, L] and must be > 0 (or null)")
+        bad = np.flatnonzero(~np.isnan(lim) & ~(lim > 0))
+        if bad.size:
+            i = int(bad[0])
+            raise r.fail(f"limits[{i}]", f"each limit L means [-L, L] and must be > 0 (or "
+                         f"null: unlimited); got {lim[i]:g} for joint "
+                         f"{robot.joint_names[i]!r}")
         robot.with_limits(np.where(np.isnan(lim), -np.inf, -lim), np.where(np.isnan(lim), np.inf, lim))
     r.finish({"urdf", "snake", "example_robot_data", "tip_frame", "link_radius", "limits"})
     return robot

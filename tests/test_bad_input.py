@@ -184,8 +184,9 @@ def test_yaml_python_tags_are_not_constructed(tmp_path: Path) -> None:
 ])
 def test_unknown_keys_suggest_the_nearest_valid_one(tmp_path: Path, edit: Edit, key: str,
                                                     near: str) -> None:
-    _refused(tmp_path, edit, key, f"did you mean {near!r}", "valid keys",
-             error=UnknownKeyError)
+    exc = _refused(tmp_path, edit, key, f"did you mean {near!r}", error=UnknownKeyError)
+    # the keys of that mapping, or, for a misspelt required key, that it is missing
+    assert ("valid keys" in str(exc)) != (f"{near!r} is required here and missing" in str(exc))
 
 
 def test_a_key_valid_for_another_kind_is_unknown(tmp_path: Path) -> None:
@@ -385,7 +386,8 @@ def test_excluded_link_that_does_not_exist(snake5: hk.RobotModel) -> None:
 # ----------------------------------------------------------------------------- limits
 @pytest.mark.parametrize("limits", [[0.9, 0, 0.95, 1.1, 1.3], [0.9, -1.3, 0.95, 1.1, 1.3]])
 def test_zero_width_or_inverted_limit_override(tmp_path: Path, limits: list[float]) -> None:
-    _refused(tmp_path, _set("robot", limits=limits), "robot.limits", "must be > 0 (or null)")
+    _refused(tmp_path, _set("robot", limits=limits), "robot.limits[1]", "must be > 0 (or null",
+             f"got {limits[1]:g} for joint 'joint_2'")
 
 
 @pytest.mark.parametrize(("lower", "upper"), [(1.0, -1.0), (0.5, 0.5)])
@@ -656,6 +658,12 @@ def test_unknown_qp_backend_in_the_python_api(snake5: hk.RobotModel) -> None:
     message = str(info.value)
     assert "controller.qp_backend" in message
     assert "'nope'" in message and "valid backends" in message and "proxsuite" in message
+    # the installed ones first, apart from the ones that need a package
+    from hyperik_pin.solvers.qp_backends import available_backends
+
+    installed = message.split("installed here: ", 1)[1].split(";", 1)[0]
+    assert installed.split(", ") == list(available_backends())
+    assert "gurobi" not in installed
 
 
 def test_unknown_qp_backend_is_refused_before_the_run(tmp_path: Path) -> None:

@@ -92,6 +92,17 @@ def known_backends() -> tuple[str, ...]:
     return (PROXSUITE, *sorted(QPSOLVERS_INSTALL_LINES))
 
 
+def describe_backends() -> str:
+    """The valid backend names for an error message: the installed ones first, then the
+    others ``hqp`` knows (each needs its package installed)."""
+    installed = available_backends()
+    others = [name for name in known_backends() if name not in installed]
+    text = f"installed here: {', '.join(installed) or 'none'}"
+    if others:
+        text += f"; also known (install its package first): {', '.join(others)}"
+    return text
+
+
 def available_backends() -> tuple[str, ...]:
     """The backend names usable on this machine."""
     names: list[str] = []
@@ -480,9 +491,9 @@ def make_backend(name: str, *, eps_abs: float = 1e-10, regularization: float = 1
         if name in QPSOLVERS_INSTALL_LINES:
             raise BackendNotInstalledError(
                 name, f"pip install qpsolvers && {QPSOLVERS_INSTALL_LINES[name]}") from None
-        raise UnknownBackendError(name, known_backends()) from None
+        raise UnknownBackendError(name, describe_backends()) from None
     if name in qpsolvers.available_solvers:
         return QpsolversBackend(name=name, eps_abs=eps_abs, mu=regularization, options=options)
     if name in QPSOLVERS_INSTALL_LINES:
         raise BackendNotInstalledError(name, QPSOLVERS_INSTALL_LINES[name])
-    raise UnknownBackendError(name, known_backends())
+    raise UnknownBackendError(name, describe_backends())
