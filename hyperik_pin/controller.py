@@ -33,7 +33,7 @@ from .exceptions import ConfigError, SolverError, StartStateError, TargetError, 
 from .kinematics import Kinematics
 from .model import RobotModel
 from .obstacles import DistanceEngine, Obstacle, ObstacleState, PairDistances
-from .solvers import Solution, get_solver
+from .solvers import Solution, Solver, get_solver
 from .solvers.hqp import HierarchicalQPSolver
 from .solvers.recursive import ExactSolver, RecursiveSolver, SuccessiveSolver
 from .stack import EqualityRows, FloatArray, InequalityRows, Level, StackProblem
@@ -212,8 +212,8 @@ class TickReport:
             ``joint_limits`` is ``degraded`` while the measured q is past a joint's limit
             (measurement noise, a push): that joint returns toward its range at no more
             than the joint task's ``max_velocity``, over as many ticks as it takes.
-        step_scale: The factor the step check scaled qdot by (1 = not scaled; then every
-            level below the obstacles is ``degraded``).
+        step_scale: The factor the step check scaled qdot by (1 = not scaled; below 1,
+            every level below the obstacles is ``degraded``).
     """
 
     t: float
@@ -244,6 +244,14 @@ class Controller:
         locked_joints: Joints whose velocity is forced to zero (faults).
     """
 
+    # made from the settings (:attr:`settings`), unless given or assigned
+    solver: Solver
+    joint_task: JointLimitTask
+    obstacle_task: ObstacleAvoidanceTask
+    obstacle_guard_task: ObstacleAvoidanceTask
+    pose_task: PoseTask
+    scales_steps: bool
+
     def __init__(self, robot: RobotModel, obstacles: tuple[Obstacle, ...],
                  target: TargetFunction, method: str = "exact",
                  settings: ControllerSettings | None = None,
@@ -253,15 +261,6 @@ class Controller:
         self.obstacles = obstacles
         self.target = target
         self.method = method
-        self.settings = settings or ControllerSettings()
-        s = self.settings
-        options: dict[str, object] = {}
-        if method in ("exact", "successive"):
-            options = {"epsilon": s.damping_epsilon, "max_damping": s.damping_max,
-                       "activation_projector": s.activation_projector}
-        elif method in INEQUALITY_METHODS:
-            options = {"backend": s.qp_backend}
-        self.solver = get_solver(method, **options)
         self.kinematics = Kinematics(robot)
         self.distances = DistanceEngine(obstacles, robot.segments.radius)
         self.locked = (np.zeros(robot.nv, dtype=bool) if locked_joints is None
@@ -270,22 +269,13 @@ class Controller:
             raise ConfigError("<controller>", "locked_joints",
                               f"must be {robot.nv} booleans, one per joint, got shape "
                               f"{self.locked.shape}")
-        self.joint_task = JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
-                                         s.joint_limit_gain, s.max_joint_velocity,
-                                         s.joint_limit_activation, self.locked)
-        dm = np.array([o.critical_distance for o in obstacles])
-        di = np.array([o.influence_distance for o in obstacles])
-        self.obstacle_task = ObstacleAvoidanceTask(
-            dm, di, s.obstacle_safety_fraction * dm, s.obstacle_gain, s.obstacle_damper_gain,
-            s.obstacle_combine,
-            s.hqp_obstacle_rows if method in INEQUALITY_METHODS else s.obstacle_rows, "smooth")
-        self.obstacle_guard_task = dataclasses.replace(self.obstacle_task,
-                                                       rows=s.hqp_obstacle_rows)
-        self.pose_task = pose_task or PoseTask(gain=s.pose_gain)
+        if pose_task is not None:
+            self.pose_task = pose_task  # given: kept when the settings change
+        self._derived: dict[str, Any] = {}
+        self.settings = settings or ControllerSettings()  # the solver and the tasks
         self.uses_inequalities = method in INEQUALITY_METHODS
         self.last_state: ObstacleState | None = None
-        self.scales_steps = s.step_check and (method in GUARDED_METHODS
-                                              or method in INEQUALITY_METHODS)
+        dm = np.array([o.critical_distance for o in obstacles])
         self._guard_floor = 0.5 * dm  # d_m / 2 of each obstacle: the step check's floor
         self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
         self._near: NearPairs | None = None
@@ -305,6 +295,67 @@ class Controller:
                                      ((len(obstacles),), np.float64), ((n,), np.bool_)))
         self._fixed: _FixedInputs | None = None
         self._near_of: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64),) * 2
+
+    @property
+    def settings(self) -> ControllerSettings:
+        """Gains and options. Assigning new settings (between ticks) rebuilds what is made
+        from them: the solver (its warm starts start afresh), the joint-limit, obstacle
+        and guard tasks (the locked joints kept) and the pose task, each unless it is one
+        you gave or assigned yourself, which is kept as it is."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, settings: ControllerSettings) -> None:
+        if not isinstance(settings, ControllerSettings):
+            raise ConfigError("<controller>", "settings",
+                              f"expected ControllerSettings, got {type(settings).__name__}")
+        self._settings = settings
+        self._derive(settings)
+
+    def _derive(self, s: ControllerSettings) -> None:
+        """The solver and the tasks of settings ``s``; an attribute that is not the one
+        made from the previous settings (given or assigned by the user) is kept."""
+        method, robot, obstacles = self.method, self.robot, self.obstacles
+        options: dict[str, object] = {}
+        if method in ("exact", "successive"):
+            options = {"epsilon": s.damping_epsilon, "max_damping": s.damping_max,
+                       "activation_projector": s.activation_projector}
+        elif method in INEQUALITY_METHODS:
+            options = {"backend": s.qp_backend}
+        dm = np.array([o.critical_distance for o in obstacles])
+        di = np.array([o.influence_distance for o in obstacles])
+        obstacle_task = ObstacleAvoidanceTask(
+            dm, di, s.obstacle_safety_fraction * dm, s.obstacle_gain, s.obstacle_damper_gain,
+            s.obstacle_combine,
+            s.hqp_obstacle_rows if method in INEQUALITY_METHODS else s.obstacle_rows, "smooth")
+        derived: dict[str, Any] = {
+            "solver": get_solver(method, **options),
+            "joint_task": JointLimitTask(robot.lower, robot.upper, s.joint_limit_band,
+                                         s.joint_limit_gain, s.max_joint_velocity,
+                                         s.joint_limit_activation, self.locked),
+            "obstacle_task": obstacle_task,
+            "obstacle_guard_task": dataclasses.replace(obstacle_task, rows=s.hqp_obstacle_rows),
+            # the last pose task made from the settings, with their gain (its axes kept)
+            "pose_task": dataclasses.replace(self._derived.get("pose_task", PoseTask()),
+                                             gain=s.pose_gain),
+        }
+        for name, value in derived.items():
+            current = getattr(self, name, None)
+            if current is None or current is self._derived.get(name):
+                setattr(self, name, value)
+        self._derived = derived
+        self.scales_steps = s.step_check and (method in GUARDED_METHODS
+                                              or method in INEQUALITY_METHODS)
+
+    def follow_settings(self, name: str) -> None:
+        """Take the current ``name`` attribute (``"pose_task"``, ``"joint_task"``, ...) as
+        made from the settings: new :attr:`settings` then replace it (a pose task keeps
+        its axes and takes the new ``pose_gain``). :meth:`Scenario.controller` does so
+        with the scenario's pose task."""
+        if name not in self._derived:
+            raise ConfigError("<controller>", name, f"not made from the settings; one of "
+                              f"{', '.join(self._derived)}")
+        self._derived[name] = getattr(self, name)
 
     @property
     def compiled_rows(self) -> bool:
@@ -348,7 +399,10 @@ class Controller:
                               f"(0-based; 1..{self.robot.nv} in YAML)")
         self.locked = self.locked.copy()
         self.locked[index] = True
+        made = self.joint_task is self._derived.get("joint_task")
         self.joint_task = dataclasses.replace(self.joint_task, locked=self.locked)
+        if made:  # still the settings' task, with the lock: new settings keep the lock
+            self._derived["joint_task"] = self.joint_task
 
     # ---------------------------------------------------------------- checking
     def check_start(self, q: FloatArray, *, allow_penetration: bool = False) -> ObstacleState:

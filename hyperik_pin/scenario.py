@@ -92,6 +92,7 @@ class Scenario:
         pose_task = dataclasses.replace(self.pose_task, gain=settings.pose_gain)
         ctl = Controller(self.robot, self.obstacles, self.target, method or self.method,
                          settings, pose_task)
+        ctl.follow_settings("pose_task")  # new settings give it their pose gain
         ctl.check_start(self.q0, allow_penetration=self.allow_start_penetration)
         return ctl
 

@@ -14,6 +14,7 @@ and worlds.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +34,8 @@ from hyperik_pin.solvers.recursive import (
 )
 from hyperik_pin.stack import StackProblem
 from hyperik_pin.tasks import PoseTask
+
+PROTOTYPE_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "prototype5.yaml"
 
 
 def truncated_pinv(a: np.ndarray) -> np.ndarray:
@@ -726,8 +729,13 @@ def test_small_checks_equal_numpy() -> None:
         for v in (x, qdot):
             if n and rng.random() < 0.3:
                 v[rng.integers(n)] = rng.choice(specials)
+        if n and rng.random() < 0.3:  # a joint past a limit: not moved onto it
+            k = int(rng.integers(n))
+            lower[k], upper[k] = (x[k] + 0.5, x[k] + 1.0) if rng.random() < 0.5 else \
+                (x[k] - 1.0, x[k] - 0.5)
         with np.errstate(invalid="ignore"):  # inf - inf: NaN, as the kernel gives it
-            want = np.minimum(np.maximum(x + qdot * 0.01, lower), upper)
+            want = np.minimum(np.maximum(x + qdot * 0.01, np.minimum(lower, x)),
+                              np.maximum(upper, x))
         np.testing.assert_array_equal(euler_step(x, qdot, 0.01, lower, upper), want)
         assert same_values(x, y) == bool((x == y).all())
         a, b = rng.normal(size=3), rng.normal(size=3)
@@ -1268,3 +1276,56 @@ def test_measured_state_codes() -> None:
     assert measured_state(q, np.zeros(0)) == Q_FINITE
     assert measured_state(q, q[:3].copy()) == Q_FINITE  # another length is another posture
     assert both_finite(q, moved)
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_settings_assigned_between_ticks_act_as_a_fresh_controllers(method: str) -> None:
+    """New settings assigned mid-run (a lower velocity bound, gains, the band): the ticks
+    that follow are those of a controller built with them from the same q (before, the
+    tasks and the solver kept the old values: |qdot| reached 2 rad/s under a 0.3 bound)."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    running = scenario.controller(method)
+    q = scenario.q0.copy()
+    times = scenario.times()
+    for t in times[:1000]:
+        qdot, _ = running.step(q, float(t))
+        q = running.integrate(q, qdot)
+    new = dataclasses.replace(running.settings, max_joint_velocity=0.3, pose_gain=3.0,
+                              joint_limit_band=0.2, obstacle_gain=2.0)
+    running.settings = new
+    fresh = scenario.controller(method, max_joint_velocity=0.3, pose_gain=3.0,
+                                joint_limit_band=0.2, obstacle_gain=2.0)
+    assert running.joint_task.max_velocity == 0.3 and running.joint_task.band == 0.2
+    assert running.obstacle_task.gain == 2.0 and running.pose_task == fresh.pose_task
+    assert running.pose_task.gain == 3.0 and running.pose_task.position_axes == (0, 2)
+    qa, qb, fastest = q.copy(), q.copy(), 0.0
+    for t in times[1000:1200]:
+        qdot_a, report_a = running.step(qa, float(t))
+        qdot_b, report_b = fresh.step(qb, float(t))
+        np.testing.assert_allclose(qdot_a, qdot_b, rtol=0, atol=1e-12)
+        assert report_a.level_status == report_b.level_status
+        fastest = max(fastest, float(np.max(np.abs(qdot_a))))
+        qa, qb = running.integrate(qa, qdot_a), fresh.integrate(qb, qdot_b)
+    assert 0.25 < fastest <= 0.3
+
+
+def test_settings_keep_the_tasks_and_locks_you_gave() -> None:
+    """A pose task given to the constructor or assigned, and a locked joint, survive new
+    settings; the tasks made from the settings do not."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    mine = PoseTask(position_axes=(0, 2), gain=7.0)
+    controller = hk.Controller(scenario.robot, scenario.obstacles, scenario.target, "exact",
+                               scenario.settings, mine)
+    controller.lock_joint(2)
+    solver = controller.solver
+    controller.settings = dataclasses.replace(scenario.settings, pose_gain=1.0,
+                                              max_joint_velocity=0.5, damping_epsilon=0.05)
+    assert controller.pose_task is mine
+    assert controller.joint_task.max_velocity == 0.5 and controller.joint_task.locked[2]
+    assert controller.solver is not solver and controller.solver.epsilon == 0.05
+    assigned = PoseTask(position_axes=(0, 2), gain=9.0)
+    controller.pose_task = assigned
+    controller.settings = scenario.settings
+    assert controller.pose_task is assigned and controller.joint_task.locked[2]
+    with pytest.raises(hk.ConfigError, match="expected ControllerSettings"):
+        controller.settings = {"dt": 0.01}  # type: ignore[assignment]
