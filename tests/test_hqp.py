@@ -13,6 +13,7 @@ Hypothesis runs derandomized so that the suite is reproducible in CI.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -498,6 +499,27 @@ def test_inequality_infeasible_given_higher_level_keeps_it() -> None:
     assert solution.qdot[0] == pytest.approx(0.5, abs=1e-12)
     alone = solver.solve(StackProblem(-bound, bound, (first,)))
     assert alone.qdot[0] == pytest.approx(0.5, abs=1e-12)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize(("miss", "threshold", "status"), [
+    (3e-4, None, "infeasible"), (3e-9, None, "ok"), (3e-9, 1e-9, "infeasible")])
+def test_infeasible_means_a_miss_above_the_noise_floor(compiled: bool, miss: float,
+                                                       threshold: float | None,
+                                                       status: str) -> None:
+    """``infeasible`` is a violation norm above ``infeasible_tolerance`` (1e-6 by default),
+    not above ``tolerance`` (1e-9), where rows at their bounds sit after a solve: three
+    joint rows held past their velocity bounds by ``miss`` each (norm miss·√3)."""
+    n = 5
+    bound = np.full(n, 0.1)
+    rows = np.eye(3, n)
+    level = Level.from_inequalities("obstacles", rows, np.full(3, 0.1 + miss), np.full(3, np.inf))
+    options = {} if threshold is None else {"infeasible_tolerance": threshold}
+    solution = HierarchicalQPSolver(compiled=compiled, **options).solve(
+        StackProblem(-bound, bound, (level,)))
+    report = solution.level("obstacles")
+    assert report.status == status
+    assert report.residual == pytest.approx(miss * math.sqrt(3), rel=1e-6)
 
 
 def test_inconsistent_bounds_are_reported() -> None:

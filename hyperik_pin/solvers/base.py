@@ -28,7 +28,10 @@ class LevelReport(NamedTuple):
             inequality rows: ``||max(0, l - C qdot, C qdot - u)||``.
         status: ``ok``; ``empty`` (nothing to do); ``degraded`` (the level could only be
             met partly because of the levels above or a singularity); ``infeasible``
-            (inequalities the levels above make impossible); ``failed`` (backend error).
+            (inequality rows not kept: ``hqp`` solves each level's QP, so for it the levels
+            above make them impossible; ``exact`` and ``successive`` hold violated rows at
+            their bounds for a few passes, and rows still missed after them are reported
+            so even where a QP could keep them); ``failed`` (backend error).
         iterations: Solver iterations (QP backends; active-set passes otherwise).
         time_s: Time spent on this level [s].
     """

@@ -202,9 +202,14 @@ class HierarchicalQPSolver(Solver):
         regularization: Proximal weight that makes each level's QP strictly convex
             (proxsuite's :math:`\\rho`; the proximal-point weight for qpsolvers backends).
             It does not bias the optimum (see the module docstring).
-        tolerance: Threshold on a level's equality residual (``degraded`` above it) and on
-            its inequality slack (``infeasible`` above it); also how far a candidate may
-            miss a constraint and still be accepted.
+        tolerance: Threshold on a level's equality residual (``degraded`` above it); also
+            how far a candidate may miss a constraint and still be accepted.
+        infeasible_tolerance: A level is ``infeasible`` when the norm of its inequality
+            rows' violations exceeds this [m/s or rad/s]. Each row may miss its bound by
+            ``tolerance`` (and a backend's solution by its accuracy), so several rows at
+            their bounds make a norm at that noise floor (1.0-1.1e-9 on 40 of 8,000
+            drifting proxsuite ticks, against 1e-9 before this threshold); a level whose
+            rows the levels above make impossible misses them by far more.
         qp_tolerance: Absolute accuracy asked of the backend (default ``tolerance / 10``):
             finer than ``tolerance`` so that a reachable level is not reported short of it.
         rank_tolerance: Singular values of a projected matrix below
@@ -239,12 +244,15 @@ class HierarchicalQPSolver(Solver):
     name = "hqp"
 
     def __init__(self, backend: str = PROXSUITE, regularization: float = 1e-6,
-                 tolerance: float = 1e-9, *, qp_tolerance: float | None = None,
+                 tolerance: float = 1e-9, *, infeasible_tolerance: float = 1e-6,
+                 qp_tolerance: float | None = None,
                  rank_tolerance: float = 1e-10, active_tolerance: float = 1e-7,
                  dual_tolerance: float = 1e-7,
                  backend_options: Mapping[str, Any] | None = None, strict: bool = False,
                  active_set: bool = True, compiled: bool = True) -> None:
-        for label, value in (("tolerance", tolerance), ("rank_tolerance", rank_tolerance),
+        for label, value in (("tolerance", tolerance),
+                             ("infeasible_tolerance", infeasible_tolerance),
+                             ("rank_tolerance", rank_tolerance),
                              ("active_tolerance", active_tolerance),
                              ("dual_tolerance", dual_tolerance)):
             if not (math.isfinite(value) and value > 0.0):
@@ -258,6 +266,7 @@ class HierarchicalQPSolver(Solver):
         self.backend_name = backend
         self.regularization = float(regularization)
         self.tolerance = float(tolerance)
+        self.infeasible_tolerance = float(infeasible_tolerance)
         self.qp_tolerance = float(qp_tolerance)
         self.rank_tolerance = float(rank_tolerance)
         self.active_tolerance = float(active_tolerance)
@@ -368,7 +377,7 @@ class HierarchicalQPSolver(Solver):
             if rows == 0:
                 reports.append(LevelReport(name, 0, 0, 0, 0.0, 0.0, 0.0, "empty", 0, 0.0))
                 continue
-            status: LevelStatus = ("infeasible" if slack > tol
+            status: LevelStatus = ("infeasible" if slack > self.infeasible_tolerance
                                    else "degraded" if eq_residual > tol else "ok")
             reports.append(LevelReport(name, int(rows), int(active), int(rank), sigma_min, 0.0,
                                        math.hypot(eq_residual, slack), status,
@@ -445,7 +454,7 @@ class HierarchicalQPSolver(Solver):
         status: LevelStatus
         if outcome.failed:
             status = "failed"
-        elif slack > self.tolerance:
+        elif slack > self.infeasible_tolerance:
             status = "infeasible"
         elif eq_residual > self.tolerance:
             status = "degraded"
