@@ -23,7 +23,12 @@ import contextlib
 import json
 import logging
 import math
+import os
+import shutil
+import signal
 import sys
+import tempfile
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
@@ -88,6 +93,29 @@ def _json_ready(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+@contextlib.contextmanager
+def _staged(out: Path) -> Iterator[Path]:
+    """A staging folder inside ``out`` for a run's files: on success each is moved into
+    ``out`` (``os.replace``, one rename a file) and the folder removed; on any error or
+    interruption (Ctrl-C, SIGTERM: :func:`main` turns it into SystemExit) the folder is
+    removed, and ``out`` too if this call created it and it is empty. A run's outputs
+    are then never a partial set of new files (only old ones a new run did not reach)."""
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
+    except OSError as exc:
+        raise HyperIKError(f"--out {out}: cannot write there: {exc}") from None
+    try:
+        yield stage
+        for path in sorted(stage.iterdir()):
+            os.replace(path, out / path.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
 
 
 def _check_out_dir(out: Path) -> None:
@@ -257,16 +285,17 @@ def _cmd_run(args: argparse.Namespace, stdout: TextIO) -> int:
         from .snapshots import save_snapshots
         from .viz import write_replay
 
-        out.mkdir(parents=True, exist_ok=True)
-        written.append(result.save(out / RUN_FILE))
-        written += save_thesis_plots(result, out)
-        written.append(save_snapshots(scenario, result, out / SNAPSHOTS_FILE))
-        replays.append(write_replay(scenario, result, out / REPLAY_FILE))
-        written.append(replays[-1].path)
-        summary_path = out / SUMMARY_FILE
-        _write_text_atomic(json.dumps(_json_ready(summary), indent=2, allow_nan=False) + "\n",
-                           summary_path)
-        written.append(summary_path)
+        with _staged(out) as stage:  # the whole set of files, or none of it
+            staged = [result.save(stage / RUN_FILE)]
+            staged += save_thesis_plots(result, stage)
+            staged.append(save_snapshots(scenario, result, stage / SNAPSHOTS_FILE))
+            staged_replay = write_replay(scenario, result, stage / REPLAY_FILE)
+            staged.append(staged_replay.path)
+            _write_text_atomic(json.dumps(_json_ready(summary), indent=2, allow_nan=False)
+                               + "\n", stage / SUMMARY_FILE)
+            staged.append(stage / SUMMARY_FILE)
+        written = [out / path.name for path in staged]
+        replays.append(staged_replay._replace(path=out / REPLAY_FILE))
     if replay is not None:
         from .viz import write_replay
 
@@ -480,6 +509,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=level, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     handler: Callable[[argparse.Namespace, TextIO], int] = args.handler
+    # SIGTERM as SystemExit, so that interrupted writes clean up (their finally blocks run)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return handler(args, sys.stdout)
     except HyperIKError as exc:
@@ -488,6 +520,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    """SIGTERM's handler in :func:`main`: exit with 128 + the signal's number, as the
+    default action's status reads in a shell, but through SystemExit."""
+    print(f"{PROG}: terminated", file=sys.stderr)
+    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -78,9 +81,7 @@ def test_run_out_writes_run_file_plots_and_summary(tmp_path: Path,
     out = tmp_path / "nested" / "out"
     assert main(["run", str(PROTOTYPE), "--max-steps", "50", "--out", str(out), "--json"]) == 0
     stdout = capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["run.npz", "summary.json", "ee_error.png", "joint_angles.png", "clearance.png",
-         "snapshots.png", "replay.html"])
+    assert sorted(p.name for p in out.iterdir()) == OUT_FILES  # no staging folder left
     run = hk.load_run(out / "run.npz")
     assert RUN_ARRAYS <= run.keys()
     steps, n_obs, n = 50, 2, 5
@@ -93,6 +94,62 @@ def test_run_out_writes_run_file_plots_and_summary(tmp_path: Path,
     for name in ("ee_error.png", "joint_angles.png", "clearance.png"):
         assert (out / name).read_bytes().startswith(b"\x89PNG")
     assert json.loads((out / "summary.json").read_text()) == json.loads(stdout)
+
+
+OUT_FILES = sorted(["run.npz", "summary.json", "ee_error.png", "joint_angles.png",
+                    "clearance.png", "snapshots.png", "replay.html"])
+
+
+@pytest.mark.parametrize("interrupt", [KeyboardInterrupt, SystemExit])
+def test_an_interrupted_run_leaves_no_partial_output(tmp_path: Path, interrupt: type,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """Interrupted while writing (after run.npz, the plots and the snapshots): a new --out
+    folder is not left behind, and an existing one keeps its old files, with nothing new
+    and no staging or temporary files."""
+    import hyperik_pin.viz
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise interrupt()
+
+    monkeypatch.setattr(hyperik_pin.viz, "write_replay", broken)
+    fresh = tmp_path / "fresh" / "out"
+    argv = ["run", str(PROTOTYPE), "--max-steps", "20", "--json", "--out"]
+    if interrupt is KeyboardInterrupt:
+        assert main([*argv, str(fresh)]) == 130
+    else:
+        with pytest.raises(SystemExit):
+            main([*argv, str(fresh)])
+    assert not fresh.exists() and (tmp_path / "fresh").exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "run.npz").write_bytes(b"the old run")
+    with contextlib.suppress(SystemExit):
+        main([*argv, str(old)])
+    assert [p.name for p in old.iterdir()] == ["run.npz"]  # hidden files included
+    assert (old / "run.npz").read_bytes() == b"the old run"
+
+
+def test_sigterm_while_writing_leaves_all_or_nothing(tmp_path: Path) -> None:
+    """SIGTERM as soon as the outputs are being written (their staging folder exists):
+    exit status 143 and no output folder, or, if the run got there first, all of it;
+    never a staging folder or a temporary file."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hyperik_pin.cli", "run", str(PROTOTYPE),
+                             "--max-steps", "200", "--json", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while proc.poll() is None and time.monotonic() < deadline:
+        if out.exists() and any(p.name.startswith(".staging-") for p in out.iterdir()):
+            proc.send_signal(signal.SIGTERM)
+            break
+        time.sleep(0.005)
+    _, stderr = proc.communicate(timeout=240)
+    if proc.returncode == 0:
+        assert sorted(p.name for p in out.iterdir()) == OUT_FILES
+    else:
+        assert proc.returncode == 143, stderr
+        assert "terminated" in stderr
+        assert not out.exists()
 
 
 def test_bad_config_exits_2_and_writes_nothing(bad_config: Path, tmp_path: Path) -> None:
