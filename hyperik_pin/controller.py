@@ -649,7 +649,7 @@ class Controller:
             key = fixed.key
             if (key[0] is self.joint_task and key[1] is self.obstacle_task
                     and key[2] is self.obstacle_guard_task and key[3] is self.pose_task
-                    and key[4] is self.settings and key[5] is self.solver
+                    and key[4] is self._settings and key[5] is self.solver
                     and key[6] is self.method and key[7] is self.use_compiled_rows):
                 return fixed
         key = (self.joint_task, self.obstacle_task, self.obstacle_guard_task, self.pose_task,
@@ -740,7 +740,7 @@ class Controller:
         # state: the report takes them as they are now
         tip = self.kinematics.tip_position
         scale, landed_clear = 1.0, True
-        if self.obstacles and self.settings.step_check:
+        if self.obstacles and self._settings.step_check:  # the attribute: every tick
             qdot, scale, landed_clear = self._check_step(q, qdot, state, lower, upper)
         infeasible = not landed_clear or (
             checked if checked is not None and scale == 1.0
@@ -771,7 +771,7 @@ class Controller:
         # the Euler step of integrate, with the kinematics in one compiled call unless a
         # subclass has its own step
         if self._plain_integrate:
-            q_next = kin.advance(q, qdot, float(self.settings.dt), robot.lower, robot.upper)
+            q_next = kin.advance(q, qdot, float(self._settings.dt), robot.lower, robot.upper)
         else:
             q_next = self.integrate(q, qdot)
             kin.update(q_next, copy=False)  # a fresh array of our own
@@ -868,7 +868,7 @@ class Controller:
         lower, upper = self.robot.lower, self.robot.upper
         if q.shape == qdot.shape == lower.shape:  # one compiled loop, which checks finiteness
             try:
-                return checked_euler_step(q, qdot, float(self.settings.dt), lower, upper)
+                return checked_euler_step(q, qdot, float(self._settings.dt), lower, upper)
             except ValueError:
                 pass  # said below
         self._integrate_error(q, qdot)
