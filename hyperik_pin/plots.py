@@ -156,8 +156,9 @@ def plot_joint_angles(run: RunResult | Mapping[str, Any]) -> Figure:
         for i in joints if limited_here else ():
             for bound in (lower[i], upper[i]):
                 if np.isfinite(bound):
+                    # below the angles (zorder 2): a joint held on its limit stays visible
                     ax.axhline(float(bound), color=colors[i], linestyle="--", linewidth=0.9,
-                               alpha=0.8, label=f"{LIMIT_LABEL_PREFIX}q{i + 1}")
+                               alpha=0.8, label=f"{LIMIT_LABEL_PREFIX}q{i + 1}", zorder=1.5)
         if limited_here:
             # A proxy entry explains the dashed lines once.
             ax.plot([], [], color="0.4", linestyle="--", linewidth=0.9, label="limits")
