@@ -110,17 +110,35 @@ def _staged(out: Path) -> Iterator[Path]:
         raise HyperIKError(f"--out {out}: cannot write there: {exc}") from None
     try:
         yield stage
-        for path in sorted(stage.iterdir()):
-            os.replace(path, out / path.name)
+        with _signals_held():  # the moves, a few renames, are not cut in the middle
+            for path in sorted(stage.iterdir()):
+                os.replace(path, out / path.name)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
         if created and not any(out.iterdir()):
             out.rmdir()
 
 
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held back (delivered on exit) where the platform can."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise HyperIKError(f"--out {out}: exists and is not a directory")
+    existing = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise HyperIKError(f"--out {out}: cannot write into {existing}")
 
 
 @contextlib.contextmanager
@@ -512,23 +530,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     # SIGTERM as SystemExit, so that interrupted writes clean up (their finally blocks run)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    _TERMINATED.clear()
     try:
         return handler(args, sys.stdout)
-    except HyperIKError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+    except BaseException as exc:
+        if _TERMINATED:  # whatever the SystemExit became on its way out (numpy's zip
+            # writer replaces it with its own error): the status of a terminated process
+            print(f"{PROG}: terminated", file=sys.stderr)
+            return 128 + _TERMINATED[0]
+        if isinstance(exc, HyperIKError):
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return 2
+        if isinstance(exc, KeyboardInterrupt):
+            print(f"{PROG}: interrupted", file=sys.stderr)
+            return 130
+        raise
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
 
+#: The signal :func:`_terminate` received during :func:`main`, if any.
+_TERMINATED: list[int] = []
+
+
 def _terminate(signum: int, frame: Any) -> None:
-    """SIGTERM's handler in :func:`main`: exit with 128 + the signal's number, as the
-    default action's status reads in a shell, but through SystemExit."""
-    print(f"{PROG}: terminated", file=sys.stderr)
+    """SIGTERM's handler in :func:`main`: unwind through SystemExit (so that the writes'
+    cleanup runs), and :func:`main` exits with 128 + the signal's number, as the default
+    action's status reads in a shell."""
+    _TERMINATED.append(signum)
     raise SystemExit(128 + signum)
 
 

@@ -143,13 +143,42 @@ def test_sigterm_while_writing_leaves_all_or_nothing(tmp_path: Path) -> None:
             proc.send_signal(signal.SIGTERM)
             break
         time.sleep(0.005)
-    _, stderr = proc.communicate(timeout=240)
-    if proc.returncode == 0:
-        assert sorted(p.name for p in out.iterdir()) == OUT_FILES
-    else:
+    try:
+        _, stderr = proc.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    # all or nothing (a SIGTERM during the final renames waits for them), never a staging
+    # folder or a temporary file
+    names = sorted(p.name for p in out.iterdir()) if out.exists() else []
+    assert names in ([], OUT_FILES), names
+    if proc.returncode != 0:
         assert proc.returncode == 143, stderr
-        assert "terminated" in stderr
-        assert not out.exists()
+        assert "terminated" in stderr and "Traceback" not in stderr
+
+
+def test_sigterm_inside_a_writer_that_replaces_the_exit_still_exits_143(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The SIGTERM handler's SystemExit raised inside numpy's zip writer comes out as the
+    writer's own ValueError (seen in 2 of 32 runs of the test above): still exit 143,
+    "terminated", and no output folder."""
+    import hyperik_pin.cli as cli
+    import hyperik_pin.simulation
+
+    def save(self: object, path: object) -> None:
+        try:
+            cli._terminate(signal.SIGTERM, None)
+        except SystemExit:
+            raise ValueError("Can't close the ZIP file while there is an open writing "
+                             "handle on it") from None
+
+    monkeypatch.setattr(hyperik_pin.simulation.RunResult, "save", save)
+    out = tmp_path / "out"
+    assert main(["run", str(PROTOTYPE), "--max-steps", "20", "--json", "--out", str(out)]) == 143
+    assert "terminated" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["methods"]) == 0  # the next call starts afresh
 
 
 def test_bad_config_exits_2_and_writes_nothing(bad_config: Path, tmp_path: Path) -> None:
