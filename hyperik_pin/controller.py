@@ -250,6 +250,7 @@ class Controller:
     obstacle_task: ObstacleAvoidanceTask
     obstacle_guard_task: ObstacleAvoidanceTask
     pose_task: PoseTask
+    #: made from the settings and the method, always
     scales_steps: bool
 
     def __init__(self, robot: RobotModel, obstacles: tuple[Obstacle, ...],
@@ -309,8 +310,13 @@ class Controller:
         if not isinstance(settings, ControllerSettings):
             raise ConfigError("<controller>", "settings",
                               f"expected ControllerSettings, got {type(settings).__name__}")
+        if settings is getattr(self, "_settings", None):
+            return  # the same (frozen) settings: nothing to rebuild, warm starts kept
+        if "method" not in self.__dict__:  # before __init__ (a subclass): __init__ derives
+            self._settings = settings
+            return
+        self._derive(settings)  # first: if it raises, nothing has changed
         self._settings = settings
-        self._derive(settings)
 
     def _derive(self, s: ControllerSettings) -> None:
         """The solver and the tasks of settings ``s``; an attribute that is not the one
@@ -488,8 +494,11 @@ class Controller:
         if code == Q_LANDED:
             assert landed is not None
             state = landed[1]  # the step check left the kinematics and distances here
-            if self._past_limit:  # a step lands past a limit only on its way back to it
-                joints = self.joint_task
+            # our own Euler step under the settings' joint task lands past a limit only
+            # on its way back to it; a subclass's integrate or another task may not
+            joints = self.joint_task
+            if (self._past_limit or not self._plain_integrate
+                    or joints is not self._derived.get("joint_task")):
                 self._past_limit = bool(past_limits(q, joints.lower, joints.upper))
         else:
             kin.update(q)
@@ -752,8 +761,8 @@ class Controller:
                     statuses[name] = "degraded"
         if infeasible:
             statuses["obstacles"] = "infeasible"
-        if self._past_limit:  # the measured q was past a limit: not all of it is kept
-            statuses["joint_limits"] = "degraded"
+        if self._past_limit and statuses.get("joint_limits") == "ok":
+            statuses["joint_limits"] = "degraded"  # q was past a limit: not all of it kept
         elapsed = time.perf_counter() - start
         return qdot, record(TickReport, {
             "t": t, "tip_position": tip, "target_position": target_pos.copy(), "ee_error": err,

@@ -91,8 +91,10 @@ class BackendNotInstalledError(SolverError):
 class UnknownBackendError(SolverError):
     """No QP backend of that name exists."""
 
-    def __init__(self, backend: str, valid: str) -> None:
-        """``valid``: the valid names as :func:`hyperik_pin.solvers.qp_backends.describe_backends`
-        words them (the installed ones first)."""
+    def __init__(self, backend: str, valid: str | Iterable[str]) -> None:
+        """``valid``: the valid names, or their description as
+        :func:`hyperik_pin.solvers.qp_backends.describe_backends` words it (the installed
+        ones first)."""
         self.backend = backend
-        super().__init__(f"unknown QP backend {backend!r}; valid backends: {valid}")
+        text = valid if isinstance(valid, str) else ", ".join(sorted(valid))
+        super().__init__(f"unknown QP backend {backend!r}; valid backends: {text}")

@@ -429,6 +429,53 @@ def test_a_measured_q_past_a_limit_returns_within_the_velocity_bound(
     assert len(warned) == 1 and "joint_2" in warned[0].getMessage()
 
 
+def test_a_plant_that_slips_past_a_limit_is_reported_on_the_landed_path() -> None:
+    """A subclass whose integrate lets a joint slip 1 mrad past its lower limit (a plant
+    model): the next tick's q is the landing's (no new distances), and joint_limits still
+    says ``degraded`` whenever q is past a limit; a solve held still stays ``failed``."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+
+    class Slip(hk.Controller):
+        def integrate(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+            out = super().integrate(q, qdot)
+            near = np.isfinite(self.robot.lower) & (out - self.robot.lower < 1e-6)
+            out[near] = self.robot.lower[near] - 1e-3
+            return out
+
+    controller = Slip(scenario.robot, scenario.obstacles, scenario.target, "exact",
+                      scenario.settings, scenario.pose_task)
+    lower, upper = scenario.robot.lower, scenario.robot.upper
+    q = scenario.q0.copy()
+    q[1] = lower[1] + 1e-7  # slips on the first step
+    past_ticks = 0
+    for t in scenario.times()[:60]:
+        past = bool(np.any((q < lower) | (q > upper)))
+        _, report = controller.step(q, float(t))
+        past_ticks += past
+        assert report.level_status["joint_limits"] == ("degraded" if past else "ok")
+        q = controller.integrate(q, _)
+    assert past_ticks > 10
+
+
+def test_a_held_still_tick_past_a_limit_stays_failed() -> None:
+    from hyperik_pin.solvers import Solution
+    from hyperik_pin.solvers.recursive import ExactSolver
+
+    class NaNSolver(ExactSolver):
+        def solve(self, problem):  # type: ignore[no-untyped-def]
+            s = super().solve(problem)
+            return Solution(np.full_like(s.qdot, np.nan), s.levels, s.saturated)
+
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    controller = scenario.controller("exact")
+    controller.solver = NaNSolver()
+    q = scenario.q0.copy()
+    q[1] = controller.joint_task.lower[1] - 0.3
+    qdot, report = controller.step(q, 0.0)
+    np.testing.assert_array_equal(qdot, 0.0)
+    assert set(report.level_status.values()) == {"failed"}
+
+
 def test_euler_step_leaves_a_joint_past_a_limit_where_it_is_going() -> None:
     """``euler_step`` clips to the limits against rounding, but a joint already past one
     is only kept from going further past it (not moved onto it); NaN stays NaN."""

@@ -1329,3 +1329,41 @@ def test_settings_keep_the_tasks_and_locks_you_gave() -> None:
     assert controller.pose_task is assigned and controller.joint_task.locked[2]
     with pytest.raises(hk.ConfigError, match="expected ControllerSettings"):
         controller.settings = {"dt": 0.01}  # type: ignore[assignment]
+
+
+def test_settings_that_fail_to_apply_change_nothing() -> None:
+    """New settings whose solver cannot be made (a backend not installed) leave the old
+    settings, tasks and solver in place; the same settings again rebuild nothing."""
+    from hyperik_pin.exceptions import BackendNotInstalledError
+    from hyperik_pin.solvers.qp_backends import available_backends, known_backends
+
+    missing = [name for name in known_backends() if name not in available_backends()]
+    if not missing:
+        pytest.skip("every known QP backend is installed here")
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    controller = scenario.controller("hqp")
+    before = (controller.settings, controller.joint_task, controller.solver,
+              controller.pose_task)
+    with pytest.raises(BackendNotInstalledError):
+        controller.settings = dataclasses.replace(controller.settings, max_joint_velocity=0.3,
+                                                  qp_backend=missing[0])
+    after = (controller.settings, controller.joint_task, controller.solver,
+             controller.pose_task)
+    assert all(a is b for a, b in zip(before, after, strict=True))
+    controller.settings = controller.settings
+    assert controller.solver is before[2]  # its warm starts kept
+
+
+def test_a_subclass_may_set_settings_before_init() -> None:
+    """As with a plain attribute: stored, then the constructor's settings apply."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+
+    class Early(hk.Controller):
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            self.settings = dataclasses.replace(scenario.settings, max_joint_velocity=0.1)
+            super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+
+    controller = Early(scenario.robot, scenario.obstacles, scenario.target, "exact",
+                       scenario.settings)
+    assert controller.settings is scenario.settings
+    assert controller.joint_task.max_velocity == scenario.settings.max_joint_velocity

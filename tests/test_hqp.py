@@ -522,6 +522,11 @@ def test_infeasible_means_a_miss_above_the_noise_floor(compiled: bool, miss: flo
     assert report.residual == pytest.approx(miss * math.sqrt(3), rel=1e-6)
 
 
+def test_infeasible_tolerance_below_tolerance_is_refused() -> None:
+    with pytest.raises(SolverError, match=r"infeasible_tolerance \(1e-10\) must be >= tolerance"):
+        HierarchicalQPSolver(infeasible_tolerance=1e-10)
+
+
 def test_inconsistent_bounds_are_reported() -> None:
     lower, upper = np.array([-1.0, 0.4]), np.array([1.0, 0.2])
     pose = Level.from_equalities("pose", np.eye(2), np.array([0.5, 0.5]))

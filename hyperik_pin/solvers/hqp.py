@@ -257,6 +257,9 @@ class HierarchicalQPSolver(Solver):
                              ("dual_tolerance", dual_tolerance)):
             if not (math.isfinite(value) and value > 0.0):
                 raise SolverError(f"hqp: {label} must be a positive number, got {value!r}")
+        if infeasible_tolerance < tolerance:
+            raise SolverError(f"hqp: infeasible_tolerance ({infeasible_tolerance!r}) must be >= "
+                              f"tolerance ({tolerance!r}): a miss a candidate may have")
         if not (math.isfinite(regularization) and regularization >= 0.0):
             raise SolverError(f"hqp: regularization must be >= 0, got {regularization!r}")
         if qp_tolerance is None:
