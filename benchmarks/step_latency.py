@@ -200,6 +200,17 @@ def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: in
     return tuple(obstacles)
 
 
+def world_seed(seed: int, joints: int, count: int, near_count: int | None) -> int:
+    """Seed of the obstacle placement of one robot and obstacle count.
+
+    With a fixed ``near_count`` the seed does not depend on ``count``, so the worlds of one
+    robot are nested: the smaller one is the first spheres of the larger one (the near ones
+    first, then far ones drawn in the same order), and more obstacles add only far ones to
+    the same world. With the default share of near ones every count has a world of its own.
+    """
+    return seed + 1000 * joints + (0 if near_count is not None else count)
+
+
 def circle_target(start: FloatArray) -> TargetFunction:
     """Tip target on a circle in the x-z plane through ``start`` (at t = 0) [m, m/s]."""
     omega = 2.0 * math.pi / CIRCLE_PERIOD
@@ -444,7 +455,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--near", type=int, default=None,
                         help="obstacles placed within d_i of the body, whatever their count "
                              f"(default: {round(100 * NEAR_FRACTION)}%% of them, at least one); with a "
-                             "fixed count, more obstacles are only far ones")
+                             "fixed count the worlds are nested: more obstacles add only far ones "
+                             "to the same world")
     parser.add_argument("--json", action="store_true", help="print one JSON list of rows")
     parser.add_argument("--plot", type=Path, help="write a log-scale plot of tick time against joints")
     parser.add_argument("--plot-obstacles", type=int, default=20,
@@ -484,7 +496,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ours: dict[tuple[int, str], OurRunner] = {}
         for count in args.obstacles:
             obstacles = scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                          seed=args.seed + 1000 * joints + count,
+                                          seed=world_seed(args.seed, joints, count, args.near),
                                           near_count=args.near)
             for method in args.methods:
                 ours[count, method] = OurRunner(bench, obstacles, method, target, args.qp_backend)

@@ -129,3 +129,32 @@ def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str)
         assert runner.near_counts() == expected
         seen.add(expected)
     assert any(pairs > obstacles_near > 0 for obstacles_near, pairs in seen)  # pairs != obstacles
+
+
+def test_latency_worlds_with_fixed_near_count_are_nested() -> None:
+    """With ``--near K`` more obstacles add only far spheres to the same world: the world of
+    20 is the first 20 spheres of the world of 100, exactly K of them start within d_i of
+    the body and the rest beyond it (the benchmark's own numpy clearance); with the default
+    share every count draws a world of its own."""
+    step_latency = _step_latency()
+    bench = step_latency.make_robot(12)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    starts, ends = kin.segment_start, kin.segment_end
+
+    def world(count: int, near: int | None) -> tuple[hk.Obstacle, ...]:
+        seed = step_latency.world_seed(0, 12, count, near)
+        return step_latency.scatter_obstacles(count, starts, ends, seed=seed, near_count=near)
+
+    small, large = world(20, 2), world(100, 2)
+    for a, b in zip(small, large[:20], strict=True):
+        assert a.name == b.name and a.radius == b.radius
+        np.testing.assert_array_equal(a.center, b.center)
+    centers = np.array([o.center for o in large])
+    radii = np.array([o.radius for o in large])
+    clearance = step_latency.body_clearance(centers, radii, starts, ends)
+    assert np.count_nonzero(clearance < step_latency.INFLUENCE_DISTANCE) == 2
+    assert np.all(clearance[:2] >= step_latency.NEAR_CLEARANCE[0])
+    assert np.all(clearance[2:] >= step_latency.FAR_CLEARANCE[0])
+    default_small, default_large = world(20, None), world(100, None)
+    assert not np.array_equal(default_small[0].center, default_large[0].center)
