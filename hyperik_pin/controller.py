@@ -363,6 +363,23 @@ class Controller:
                               f"{', '.join(self._derived)}")
         self._derived[name] = getattr(self, name)
 
+    def _refuse_copy(self, how: str) -> TypeError:
+        return TypeError(
+            f"a Controller cannot be {how}: it holds Pinocchio data, coal requests and solver "
+            "workspaces tied to this one (a shallow copy would share them and its ticks would "
+            "disturb this controller's). Make another instead: Controller(c.robot, "
+            "c.obstacles, c.target, c.method, c.settings, locked_joints=c.locked), or "
+            "scenario.controller(method=...)")
+
+    def __copy__(self) -> Controller:
+        raise self._refuse_copy("copied")
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Controller:
+        raise self._refuse_copy("copied")
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        raise self._refuse_copy("pickled")
+
     @property
     def compiled_rows(self) -> bool:
         """Does :meth:`step` form its rows in one compiled call

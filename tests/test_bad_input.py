@@ -437,6 +437,23 @@ def test_start_state_errors_in_the_python_api(snake5: hk.RobotModel) -> None:
     controller.check_start(-np.array(LIMITS5))
 
 
+def test_a_controller_is_not_copied_or_pickled(snake5: hk.RobotModel) -> None:
+    """A copy would share (shallow) or fail to carry (deep, pickle: a bare TypeError from
+    boost.python) the Pinocchio data and workspaces of the ticks: each refuses with how to
+    make another, and the one suggested ticks as the original does."""
+    import pickle
+
+    controller = hk.Controller(snake5, (), _constant([1.0, 0.0, 1.0]), "exact")
+    for make in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(TypeError, match=r"cannot be (copied|pickled).*Make another"):
+            make(controller)
+    other = hk.Controller(controller.robot, controller.obstacles, controller.target,
+                          controller.method, controller.settings,
+                          locked_joints=controller.locked)
+    q = np.array([0.1, -0.2, 0.3, 0.0, 0.2])
+    np.testing.assert_array_equal(other.step(q, 0.0)[0], controller.step(q, 0.0)[0])
+
+
 def test_integrate_refuses_a_bad_q_or_qdot(snake5: hk.RobotModel) -> None:
     """A wrong shape, a NaN or an infinity in q or qdot: an error naming the joint, not
     numpy's broadcasting message nor a silently NaN (or clipped infinite) q."""
