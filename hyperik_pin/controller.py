@@ -368,7 +368,8 @@ class Controller:
             f"a Controller cannot be {how}: it holds Pinocchio data, coal requests and solver "
             "workspaces tied to this one (a shallow copy would share them and its ticks would "
             "disturb this controller's). Make another instead: Controller(c.robot, "
-            "c.obstacles, c.target, c.method, c.settings, locked_joints=c.locked), or "
+            "c.obstacles, c.target, c.method, c.settings, pose_task=c.pose_task, "
+            "locked_joints=c.locked) (and any task you assigned), or "
             "scenario.controller(method=...)")
 
     def __copy__(self) -> Controller:

@@ -437,21 +437,31 @@ def test_start_state_errors_in_the_python_api(snake5: hk.RobotModel) -> None:
     controller.check_start(-np.array(LIMITS5))
 
 
-def test_a_controller_is_not_copied_or_pickled(snake5: hk.RobotModel) -> None:
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_a_controller_is_not_copied_or_pickled(snake_cache: Path, method: str) -> None:
     """A copy would share (shallow) or fail to carry (deep, pickle: a bare TypeError from
     boost.python) the Pinocchio data and workspaces of the ticks: each refuses with how to
-    make another, and the one suggested ticks as the original does."""
+    make another, and the one suggested ticks as the original does, on a 3-D snake with
+    obstacles, a locked joint and a tip task on all three axes (not the default x-z)."""
     import pickle
 
-    controller = hk.Controller(snake5, (), _constant([1.0, 0.0, 1.0]), "exact")
+    from hyperik_pin.testing import WorldParameters, random_world
+
+    world = random_world(WorldParameters(3, 12, "3d", 8, "reachable"), snake_cache)
+    c = world.controller(method)
+    c.lock_joint(4)
+    assert c.pose_task.position_axes == (0, 1, 2) and c.obstacles
     for make in (copy.copy, copy.deepcopy, pickle.dumps):
         with pytest.raises(TypeError, match=r"cannot be (copied|pickled).*Make another"):
-            make(controller)
-    other = hk.Controller(controller.robot, controller.obstacles, controller.target,
-                          controller.method, controller.settings,
-                          locked_joints=controller.locked)
-    q = np.array([0.1, -0.2, 0.3, 0.0, 0.2])
-    np.testing.assert_array_equal(other.step(q, 0.0)[0], controller.step(q, 0.0)[0])
+            make(c)
+    message = c._refuse_copy("copied").args[0]
+    suggested = message.split("Make another instead: ")[1].split(" (and any task")[0]
+    other = eval(suggested, {"Controller": hk.Controller, "c": c})
+    q = world.q0
+    for t in (0.0, 0.01, 0.02):
+        qdot, _ = c.step(q, t)
+        np.testing.assert_array_equal(other.step(q, t)[0], qdot)
+        q = c.integrate(q, qdot)
 
 
 def test_integrate_refuses_a_bad_q_or_qdot(snake5: hk.RobotModel) -> None:
