@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -536,6 +537,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BaseException as exc:
         if _TERMINATED:  # whatever the SystemExit became on its way out (numpy's zip
             # writer replaces it with its own error): the status of a terminated process
+            _release_quietly(exc)
             print(f"{PROG}: terminated", file=sys.stderr)
             return 128 + _TERMINATED[0]
         if isinstance(exc, HyperIKError):
@@ -552,6 +554,35 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 #: The signal :func:`_terminate` received during :func:`main`, if any.
 _TERMINATED: list[int] = []
+
+
+def _release_quietly(exc: BaseException) -> None:
+    """Free, now, what the signal cut off half-built, with its complaints in the log.
+
+    A zip writer interrupted inside its constructor complains from its ``__del__`` when it
+    is collected (``'ZipFile' object has no attribute '_writing'``, printed as an ignored
+    exception with a traceback after the exit message). Such objects are held by the
+    tracebacks of ``exc`` and of the exceptions it chains: those are dropped and the
+    garbage collected while ignored exceptions go to the log at DEBUG."""
+    def log(unraisable: Any) -> None:
+        logger.debug("while terminating, ignored in %r: %r", unraisable.object,
+                     unraisable.exc_value)
+
+    previous = sys.unraisablehook
+    sys.unraisablehook = log
+    try:
+        pending: list[BaseException | None] = [exc]
+        seen: set[int] = set()
+        while pending:
+            e = pending.pop()
+            if e is None or id(e) in seen:
+                continue
+            seen.add(id(e))
+            e.__traceback__ = None
+            pending += [e.__context__, e.__cause__]
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
 
 
 def _terminate(signum: int, frame: Any) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import signal
 import subprocess
@@ -179,6 +180,42 @@ def test_sigterm_inside_a_writer_that_replaces_the_exit_still_exits_143(
     assert "terminated" in capsys.readouterr().err
     assert not out.exists()
     assert main(["methods"]) == 0  # the next call starts afresh
+
+
+def test_sigterm_leaves_no_traceback_of_what_it_cut_off(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A writer that SIGTERM cuts off inside its constructor (zipfile's: its ``__del__``
+    then fails on a missing attribute) is freed before the exit, its complaint logged, not
+    printed as an ignored exception's traceback after "terminated" (seen once in CI)."""
+    import gc
+
+    import hyperik_pin.cli as cli
+    import hyperik_pin.simulation
+
+    class HalfBuilt:
+        def __init__(self) -> None:
+            cli._terminate(signal.SIGTERM, None)  # the signal, before the attribute is set
+            self._writing = False
+
+        def __del__(self) -> None:
+            if self._writing:
+                pass
+
+    def save(self: object, path: object) -> None:
+        HalfBuilt()
+
+    ignored: list[object] = []
+    monkeypatch.setattr(sys, "unraisablehook", ignored.append)
+    monkeypatch.setattr(hyperik_pin.simulation.RunResult, "save", save)
+    out = tmp_path / "out"
+    caplog.set_level(logging.DEBUG, logger="hyperik_pin.cli")
+    assert main(["run", str(PROTOTYPE), "--max-steps", "20", "--json", "--out", str(out)]) == 143
+    gc.collect()
+    assert ignored == []
+    assert "Traceback" not in capsys.readouterr().err
+    assert any("_writing" in r.getMessage() for r in caplog.records)
+    assert not out.exists()
 
 
 def test_bad_config_exits_2_and_writes_nothing(bad_config: Path, tmp_path: Path) -> None:
