@@ -323,7 +323,7 @@ def euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
 def checked_euler_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
                        upper: np.ndarray) -> np.ndarray:
     """:func:`euler_step` of a finite ``q`` and ``qdot`` (``Controller.integrate``); a
-    non-finite entry of either raises ValueError (in the same loop: no cost otherwise)."""
+    non-finite entry of either raises ValueError (a pass of n compares after the step)."""
     out = np.empty(q.shape[0])
     _euler_into(q, qdot, dt, lower, upper, out)
     for i in range(out.shape[0]):  # the inputs: an infinite rate would be clipped finite

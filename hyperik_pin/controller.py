@@ -276,8 +276,8 @@ class Controller:
         self.settings = settings or ControllerSettings()  # the solver and the tasks
         self.uses_inequalities = method in INEQUALITY_METHODS
         self.last_state: ObstacleState | None = None
-        dm = np.array([o.critical_distance for o in obstacles])
-        self._guard_floor = 0.5 * dm  # d_m / 2 of each obstacle: the step check's floor
+        # d_m / 2 of each obstacle: the step check's floor
+        self._guard_floor = 0.5 * self._derived["obstacle_task"].critical_distance
         self._mid = 0.5 * (np.nan_to_num(robot.lower) + np.nan_to_num(robot.upper))
         self._near: NearPairs | None = None
         # (q, distances) where the last checked step landed; the kinematics are there too
@@ -310,11 +310,12 @@ class Controller:
         if not isinstance(settings, ControllerSettings):
             raise ConfigError("<controller>", "settings",
                               f"expected ControllerSettings, got {type(settings).__name__}")
-        if settings is getattr(self, "_settings", None):
-            return  # the same (frozen) settings: nothing to rebuild, warm starts kept
-        if "method" not in self.__dict__:  # before __init__ (a subclass): __init__ derives
+        derived = self.__dict__.get("_derived")
+        if derived is None:  # before __init__ (a subclass): __init__ derives
             self._settings = settings
             return
+        if derived and settings is self._settings:
+            return  # the same (frozen) settings: nothing to rebuild, warm starts kept
         self._derive(settings)  # first: if it raises, nothing has changed
         self._settings = settings
 
@@ -884,7 +885,7 @@ class Controller:
     def integrate(self, q: FloatArray, qdot: FloatArray) -> FloatArray:
         """Euler step (2.3), ``q + qdot dt``, kept inside the limits against rounding; a
         joint already past a limit (a measured ``q``) is kept from going further past it,
-        not moved onto it (:func:`hyperik_pin._kernels.euler_step`).
+        not moved onto it (:func:`hyperik_pin._kernels.checked_euler_step`).
 
         Raises:
             StartStateError: ``q`` is not ``nv`` finite angles.

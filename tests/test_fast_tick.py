@@ -1354,16 +1354,22 @@ def test_settings_that_fail_to_apply_change_nothing() -> None:
     assert controller.solver is before[2]  # its warm starts kept
 
 
-def test_a_subclass_may_set_settings_before_init() -> None:
-    """As with a plain attribute: stored, then the constructor's settings apply."""
+@pytest.mark.parametrize("early", ["other", "same"])
+def test_a_subclass_may_set_settings_before_init(early: str) -> None:
+    """As with a plain attribute: stored, then the constructor's settings apply, also
+    when they are the very object set early (nothing derived yet: no shortcut)."""
     scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    first = (scenario.settings if early == "same"
+             else dataclasses.replace(scenario.settings, max_joint_velocity=0.1))
 
     class Early(hk.Controller):
         def __init__(self, *args: object, **kwargs: object) -> None:
-            self.settings = dataclasses.replace(scenario.settings, max_joint_velocity=0.1)
+            self.settings = first
             super().__init__(*args, **kwargs)  # type: ignore[arg-type]
 
     controller = Early(scenario.robot, scenario.obstacles, scenario.target, "exact",
                        scenario.settings)
     assert controller.settings is scenario.settings
     assert controller.joint_task.max_velocity == scenario.settings.max_joint_velocity
+    qdot, report = controller.step(scenario.q0, 0.0)
+    assert np.all(np.isfinite(qdot)) and report.level_status["joint_limits"] == "ok"

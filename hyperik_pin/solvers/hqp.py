@@ -374,18 +374,24 @@ class HierarchicalQPSolver(Solver):
         reports = [LevelReport(JOINT_LIMITS, bound_rows, int(bound_counts[1]), 0, 0.0, 0.0, 0.0,
                                "ok" if bound_rows else "empty", 0,
                                time.perf_counter() - start)]
-        tol = self.tolerance
         for name, (rows, rank, sigma_min, iterations, eq_residual, slack, active) in zip(
                 names, figures.tolist(), strict=True):
             if rows == 0:
                 reports.append(LevelReport(name, 0, 0, 0, 0.0, 0.0, 0.0, "empty", 0, 0.0))
                 continue
-            status: LevelStatus = ("infeasible" if slack > self.infeasible_tolerance
-                                   else "degraded" if eq_residual > tol else "ok")
+            status = self._status(eq_residual, slack)
             reports.append(LevelReport(name, int(rows), int(active), int(rank), sigma_min, 0.0,
                                        math.hypot(eq_residual, slack), status,
                                        int(iterations), 0.0))
         return Solution(qdot, tuple(reports), saturated)
+
+    def _status(self, eq_residual: float, slack: float) -> LevelStatus:
+        """A level's status from its figures: ``infeasible`` when its inequality rows miss
+        by more than ``infeasible_tolerance``, ``degraded`` when its equality residual
+        exceeds ``tolerance``, else ``ok`` (both cascades, compiled and Python)."""
+        if slack > self.infeasible_tolerance:
+            return "infeasible"
+        return "degraded" if eq_residual > self.tolerance else "ok"
 
     def solve_levels(self, problem: StackProblem) -> Solution:
         """:meth:`solve` by the Python cascade alone (see the module docstring)."""
@@ -454,15 +460,7 @@ class HierarchicalQPSolver(Solver):
             np.ascontiguousarray(rows.in_lower, dtype=np.float64),
             np.ascontiguousarray(rows.in_upper, dtype=np.float64), qdot, self.active_tolerance)
         eq_residual, slack, active = float(eq_residual), float(slack), int(active)
-        status: LevelStatus
-        if outcome.failed:
-            status = "failed"
-        elif slack > self.infeasible_tolerance:
-            status = "infeasible"
-        elif eq_residual > self.tolerance:
-            status = "degraded"
-        else:
-            status = "ok"
+        status: LevelStatus = "failed" if outcome.failed else self._status(eq_residual, slack)
         residual = math.hypot(eq_residual, slack)
         return LevelReport(name, rows.rows, active, outcome.rank, outcome.sigma_min, 0.0,
                            residual, status, outcome.iterations, outcome.time_s)
