@@ -168,25 +168,44 @@ def test_yaml_python_tags_are_not_constructed(tmp_path: Path) -> None:
 
 
 # -------------------------------------------------------------- unknown keys, suggested
-@pytest.mark.parametrize(("edit", "key", "near"), [
-    (_start(allow_penetraton=True), "start.allow_penetraton", "allow_penetration"),
-    (_set("trajectory", duraton=3.0), "trajectory.duraton", "duration"),
-    (_set("task", axis=["x", "z"]), "task.axis", "axes"),
-    (_set("robot", tip_fame="tip"), "robot.tip_fame", "tip_frame"),
+def _rename(old: str, new: str, index: int | None = None) -> Edit:
+    """Key ``old`` renamed ``new``: at the top level, or in obstacle ``index``."""
+    def edit(d: dict[str, Any]) -> None:
+        where = d if index is None else d["obstacles"][index]
+        where[new] = where.pop(old)
+    return edit
+
+
+#: the rest of the message: the mapping's keys, or that the misspelt key is a required one
+VALID, REQUIRED = "valid keys", "is required here and missing"
+
+
+@pytest.mark.parametrize(("edit", "key", "near", "rest"), [
+    (_start(allow_penetraton=True), "start.allow_penetraton", "allow_penetration", VALID),
+    (_set("trajectory", duraton=3.0), "trajectory.duraton", "duration", VALID),
+    (_set("task", axis=["x", "z"]), "task.axis", "axes", VALID),
+    (_set("robot", tip_fame="tip"), "robot.tip_fame", "tip_frame", VALID),
     (_set("controller", max_joint_velocty=1.0), "controller.max_joint_velocty",
-     "max_joint_velocity"),
-    (_snake(joint=5), "robot.snake.joint", "joints"),
+     "max_joint_velocity", VALID),
+    (_set("controller", pose_gian=3.0), "controller.pose_gian", "pose_gain", VALID),
+    (_snake(joint=5), "robot.snake.joint", "joints", VALID),
     (_start(locked_joints=[{"joint": 3, "form_time": 1.0}]), "start.locked_joints[0].form_time",
-     "from_time"),
+     "from_time", VALID),
     (_obstacle(0, entrance_zones=[{"center": [0, 0, 0], "radious": 0.1}]),
-     "obstacles[0].entrance_zones[0].radious", "radius"),
-    (_obstacle(1, normall=[0, 0, -1]), "obstacles[1].normall", "normal"),
+     "obstacles[0].entrance_zones[0].radious", "radius", REQUIRED),
+    (_obstacle(1, normall=[0, 0, -1]), "obstacles[1].normall", "normal", VALID),
+    (_rename("radius", "radus", 0), "obstacles[0].radus", "radius", REQUIRED),
+    (_rename("trajectory", "trajetory"), "trajetory", "trajectory", REQUIRED),
 ])
 def test_unknown_keys_suggest_the_nearest_valid_one(tmp_path: Path, edit: Edit, key: str,
-                                                    near: str) -> None:
+                                                    near: str, rest: str) -> None:
+    """The nearest valid key, then the keys of that mapping, or, for a misspelt required
+    key, that it is required and missing (not a list of that one key)."""
     exc = _refused(tmp_path, edit, key, f"did you mean {near!r}", error=UnknownKeyError)
-    # the keys of that mapping, or, for a misspelt required key, that it is missing
-    assert ("valid keys" in str(exc)) != (f"{near!r} is required here and missing" in str(exc))
+    if rest == REQUIRED:
+        assert f"{near!r} {REQUIRED}" in str(exc) and VALID not in str(exc)
+    else:
+        assert VALID in str(exc) and REQUIRED not in str(exc)
 
 
 def test_a_key_valid_for_another_kind_is_unknown(tmp_path: Path) -> None:
@@ -451,10 +470,11 @@ def test_a_controller_is_not_copied_or_pickled(snake_cache: Path, method: str) -
     c = world.controller(method)
     c.lock_joint(4)
     assert c.pose_task.position_axes == (0, 1, 2) and c.obstacles
-    for make in (copy.copy, copy.deepcopy, pickle.dumps):
-        with pytest.raises(TypeError, match=r"cannot be (copied|pickled).*Make another"):
+    for make, word in ((copy.copy, "copied"), (copy.deepcopy, "copied"),
+                       (pickle.dumps, "pickled")):
+        with pytest.raises(TypeError, match=rf"cannot be {word}:.*Make another") as info:
             make(c)
-    message = c._refuse_copy("copied").args[0]
+    message = str(info.value)
     suggested = message.split("Make another instead: ")[1].split(" (and any task")[0]
     other = eval(suggested, {"Controller": hk.Controller, "c": c})
     q = world.q0
@@ -685,12 +705,15 @@ def test_unknown_qp_backend_in_the_python_api(snake5: hk.RobotModel) -> None:
     message = str(info.value)
     assert "controller.qp_backend" in message
     assert "'nope'" in message and "valid backends" in message and "proxsuite" in message
-    # the installed ones first, apart from the ones that need a package
-    from hyperik_pin.solvers.qp_backends import available_backends
+    # the installed ones first, then each known one that is not installed, once
+    from hyperik_pin.solvers.qp_backends import available_backends, known_backends
 
-    installed = message.split("installed here: ", 1)[1].split(";", 1)[0]
+    installed, _, others = message.split("installed here: ", 1)[1].partition("; also known")
     assert installed.split(", ") == list(available_backends())
-    assert "gurobi" not in installed
+    missing = [b for b in known_backends() if b not in available_backends()]
+    assert missing  # this machine lacks at least one (gurobi needs a licence)
+    listed = others.split(": ", 1)[1].split(", ")
+    assert listed == missing
 
 
 def test_unknown_qp_backend_is_refused_before_the_run(tmp_path: Path) -> None:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -109,7 +109,11 @@ def test_an_interrupted_run_leaves_no_partial_output(tmp_path: Path, interrupt: 
     and no staging or temporary files."""
     import hyperik_pin.viz
 
-    def broken(*args: object, **kwargs: object) -> None:
+    staged: list[list[str]] = []
+
+    def broken(scenario: object, result: object, path: Path, *args: object,
+               **kwargs: object) -> None:
+        staged.append(sorted(p.name for p in path.parent.iterdir()))
         raise interrupt()
 
     monkeypatch.setattr(hyperik_pin.viz, "write_replay", broken)
@@ -124,24 +128,32 @@ def test_an_interrupted_run_leaves_no_partial_output(tmp_path: Path, interrupt: 
     old = tmp_path / "old"
     old.mkdir()
     (old / "run.npz").write_bytes(b"the old run")
-    with contextlib.suppress(SystemExit):
-        main([*argv, str(old)])
+    if interrupt is KeyboardInterrupt:
+        assert main([*argv, str(old)]) == 130
+    else:
+        with pytest.raises(SystemExit):
+            main([*argv, str(old)])
+    # both runs had written the run file, the plots and the snapshots when interrupted
+    written = ["clearance.png", "ee_error.png", "joint_angles.png", "run.npz", "snapshots.png"]
+    assert staged == [written, written]
     assert [p.name for p in old.iterdir()] == ["run.npz"]  # hidden files included
     assert (old / "run.npz").read_bytes() == b"the old run"
 
 
 def test_sigterm_while_writing_leaves_all_or_nothing(tmp_path: Path) -> None:
-    """SIGTERM as soon as the outputs are being written (their staging folder exists):
-    exit status 143 and no output folder, or, if the run got there first, all of it;
-    never a staging folder or a temporary file."""
+    """SIGTERM as soon as the outputs are being written (their staging folder exists), at
+    whatever point of the writing that falls: exit status 143 and no output folder, or,
+    if the run got there first, all of it; never a staging folder or a temporary file."""
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "hyperik_pin.cli", "run", str(PROTOTYPE),
                              "--max-steps", "200", "--json", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sent = False
     deadline = time.monotonic() + 240
     while proc.poll() is None and time.monotonic() < deadline:
         if out.exists() and any(p.name.startswith(".staging-") for p in out.iterdir()):
             proc.send_signal(signal.SIGTERM)
+            sent = True
             break
         time.sleep(0.005)
     try:
@@ -149,13 +161,46 @@ def test_sigterm_while_writing_leaves_all_or_nothing(tmp_path: Path) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         raise
-    # all or nothing (a SIGTERM during the final renames waits for them), never a staging
-    # folder or a temporary file
+    assert sent, f"the run ended (status {proc.returncode}) before its staging folder was seen"
     names = sorted(p.name for p in out.iterdir()) if out.exists() else []
     assert names in ([], OUT_FILES), names
-    if proc.returncode != 0:
+    if proc.returncode in (0, -signal.SIGTERM):  # done, or out of main, before the signal
+        assert names == OUT_FILES, (proc.returncode, names)
+    else:
         assert proc.returncode == 143, stderr
         assert "terminated" in stderr and "Traceback" not in stderr
+
+
+def test_sigterm_in_the_middle_of_the_writes_exits_143_with_nothing(tmp_path: Path) -> None:
+    """The same, deterministic: the child stops inside its replay writer (after the run
+    file, the plots and the snapshots) until the signal comes."""
+    out, marker = tmp_path / "out", tmp_path / "writing"
+    child = textwrap.dedent(f"""
+        import pathlib, sys, time
+        import hyperik_pin.viz as viz
+        def stalled(*args, **kwargs):
+            pathlib.Path({str(marker)!r}).write_text("")
+            time.sleep(120)
+        viz.write_replay = stalled
+        from hyperik_pin.cli import main
+        sys.exit(main(sys.argv[1:]))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", child, "run", str(PROTOTYPE), "--max-steps",
+                             "20", "--json", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not marker.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert marker.exists(), proc.communicate(timeout=10)[1] if proc.poll() is not None else ""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, stderr = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 143, stderr
+    assert "terminated" in stderr and "Traceback" not in stderr
+    assert not out.exists()
 
 
 def test_sigterm_inside_a_writer_that_replaces_the_exit_still_exits_143(

@@ -163,32 +163,6 @@ def test_unknown_nested_key_suggests_the_nearest(tmp_path: Path) -> None:
              error=UnknownKeyError)
 
 
-def test_unknown_key_in_a_nested_mapping(tmp_path: Path) -> None:
-    def edit(d: dict[str, Any]) -> None:
-        d["controller"]["pose_gian"] = 3.0
-
-    _refused(tmp_path, edit, "controller.pose_gian", "did you mean 'pose_gain'",
-             error=UnknownKeyError)
-
-
-def test_misspelt_required_key_is_named(tmp_path: Path) -> None:
-    def edit(d: dict[str, Any]) -> None:
-        d["obstacles"].insert(1, _extra_sphere(radus=0.1))
-
-    exc = _refused(tmp_path, edit, "obstacles[1].radus", "did you mean 'radius'",
-                   "'radius' is required here and missing", error=UnknownKeyError)
-    assert "valid keys: radius" not in str(exc)  # not the only valid key of a sphere
-
-
-def test_misspelt_required_top_level_key_is_named(tmp_path: Path) -> None:
-    def edit(d: dict[str, Any]) -> None:
-        d["trajetory"] = d.pop("trajectory")
-
-    exc = _refused(tmp_path, edit, "trajetory", "did you mean 'trajectory'",
-                   "'trajectory' is required here and missing", error=UnknownKeyError)
-    assert "valid keys" not in str(exc)
-
-
 def test_wrong_type(tmp_path: Path) -> None:
     def edit(d: dict[str, Any]) -> None:
         d["controller"]["dt"] = "fast"

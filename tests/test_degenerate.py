@@ -431,8 +431,9 @@ def test_a_measured_q_past_a_limit_returns_within_the_velocity_bound(
 
 def test_a_plant_that_slips_past_a_limit_is_reported_on_the_landed_path() -> None:
     """A subclass whose integrate lets a joint slip 1 mrad past its lower limit (a plant
-    model): the next tick's q is the landing's (no new distances), and joint_limits still
-    says ``degraded`` whenever q is past a limit; a solve held still stays ``failed``."""
+    model): the next tick's q is the landing's (so the tick takes the landed path, whose
+    kinematics and distances the step check left), and joint_limits still says
+    ``degraded`` whenever q is past a limit."""
     scenario = hk.load_scenario(PROTOTYPE_CONFIG)
 
     class Slip(hk.Controller):
@@ -447,14 +448,16 @@ def test_a_plant_that_slips_past_a_limit_is_reported_on_the_landed_path() -> Non
     lower, upper = scenario.robot.lower, scenario.robot.upper
     q = scenario.q0.copy()
     q[1] = lower[1] + 1e-7  # slips on the first step
-    past_ticks = 0
+    past_ticks = landed_ticks = 0
     for t in scenario.times()[:60]:
         past = bool(np.any((q < lower) | (q > upper)))
-        _, report = controller.step(q, float(t))
+        qdot, report = controller.step(q, float(t))
         past_ticks += past
         assert report.level_status["joint_limits"] == ("degraded" if past else "ok")
-        q = controller.integrate(q, _)
-    assert past_ticks > 10
+        q = controller.integrate(q, qdot)
+        landed = controller._landed
+        landed_ticks += landed is not None and np.array_equal(landed[0], q)
+    assert past_ticks > 10 and landed_ticks == 60  # every next tick on the landed path
 
 
 def test_a_held_still_tick_past_a_limit_stays_failed() -> None:
