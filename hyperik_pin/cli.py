@@ -12,7 +12,8 @@
     hyperik methods
 
 Exit status: 0 on success, 2 for a bad config or bad arguments (nothing is written), 1 when
-a run that started fails. Results go to stdout, messages and the progress bar to stderr.
+a run that started fails, 130 on Ctrl-C and 143 on SIGTERM (a run's files: all or none).
+Results go to stdout, messages and the progress bar to stderr.
 Heavy modules (Pinocchio, matplotlib) are imported inside the subcommands.
 """
 
