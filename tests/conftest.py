@@ -37,6 +37,16 @@ def snake_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("urdf_cache")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _urdf_cache_of_the_session(snake_cache: Path) -> Iterator[None]:
+    """``HYPERIK_CACHE`` is the session's folder, so code that renders into the default cache
+    (the benchmarks' robots, a scenario's snake, the CLI in a subprocess) never writes into
+    the user's ``~/.cache``."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("HYPERIK_CACHE", str(snake_cache))
+        yield
+
+
 def _random_spec(rng: np.random.Generator, plane: str, joints: int | None) -> SnakeSpec:
     n = int(rng.integers(3, 21)) if joints is None else joints
     lengths = tuple(float(x) for x in rng.uniform(0.1, 0.6, n))

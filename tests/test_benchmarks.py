@@ -158,3 +158,51 @@ def test_latency_worlds_with_fixed_near_count_are_nested() -> None:
     assert np.all(clearance[2:] >= step_latency.FAR_CLEARANCE[0])
     default_small, default_large = world(20, None), world(100, None)
     assert not np.array_equal(default_small[0].center, default_large[0].center)
+
+
+@pytest.mark.parametrize("near", [2, None])
+def test_latency_main_places_the_worlds_with_the_near_option(
+        near: int | None, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """``main`` hands ``--near`` to the placement and its seed: with ``--near 2`` the runners
+    of 5 and 20 obstacles get nested worlds (the first 5 spheres of the larger one, two near),
+    without it worlds of their own. The runners are stand-ins that record their world (pink
+    is not needed)."""
+    step_latency = _step_latency()
+    runner_class: Any = step_latency.Runner
+    worlds: dict[int, tuple[hk.Obstacle, ...]] = {}
+
+    class Ours(runner_class):
+        def __init__(self, bench: Any, obstacles: tuple[hk.Obstacle, ...], method: str,
+                     target: Any, qp_backend: str | None = None) -> None:
+            super().__init__()
+            worlds[len(obstacles)] = obstacles
+
+        def tick(self) -> tuple[float, float, float]:
+            return 1e-6, 0.0, 1.0
+
+    class Pink(runner_class):
+        def __init__(self, bench: Any, target: Any, solver: str) -> None:
+            super().__init__()
+
+        def tick(self) -> tuple[float, float, float]:
+            return 2e-6, 0.0, math.inf
+
+    monkeypatch.setattr(step_latency, "OurRunner", Ours)
+    monkeypatch.setattr(step_latency, "PinkRunner", Pink)
+    argv = ["--joints", "12", "--obstacles", "5", "20", "--methods", "exact", "--ticks", "2",
+            "--warmup", "0", "--rounds", "1"] + ([] if near is None else ["--near", str(near)])
+    assert step_latency.main(argv) == 0
+    assert "ours/pink" in capsys.readouterr().out
+    small, large = worlds[5], worlds[20]
+    nested = all(np.array_equal(a.center, b.center) and a.radius == b.radius
+                 for a, b in zip(small, large[:5], strict=True))
+    assert nested == (near is not None)
+    bench = step_latency.make_robot(12)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    for world in (small, large):
+        clearance = step_latency.body_clearance(np.array([o.center for o in world]),
+                                                np.array([o.radius for o in world]),
+                                                kin.segment_start, kin.segment_end)
+        expected = near if near is not None else max(1, round(step_latency.NEAR_FRACTION * len(world)))
+        assert np.count_nonzero(clearance < step_latency.INFLUENCE_DISTANCE) == expected

@@ -458,3 +458,11 @@ def test_malformed_xacro_raises_xacro_error(tmp_path: Path) -> None:
     broken.write_text('<robot name="x"><link name="a"></robot>', encoding="utf-8")
     with pytest.raises(XacroError, match="xacro failed on"):
         render_xacro(broken, {}, trusted=True)
+
+
+def test_the_suite_renders_into_its_own_cache(snake_cache: Path) -> None:
+    """The tests' default cache is the session's folder (conftest), not the user's: a snake
+    rendered without a folder lands there."""
+    assert default_cache_dir() == snake_cache
+    spec = SnakeSpec.uniform(4, 0.2, (None, 1.0, 1.0, 1.0), name="suite_cache_probe")
+    assert snake_urdf_path(spec).parent == snake_cache
