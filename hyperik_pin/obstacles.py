@@ -282,8 +282,7 @@ class PairDistances:
         formed once (a scan of the (O, L) table costs more than the tick's other uses
         of it)."""
         if self.near_list is None:
-            obstacles, links = np.nonzero(self.near)
-            object.__setattr__(self, "near_list", (obstacles, links))
+            object.__setattr__(self, "near_list", _pairs_of(self.near))
         assert self.near_list is not None
         return self.near_list
 
@@ -293,8 +292,7 @@ class PairDistances:
         if self.influence is not None and (influence is self.influence
                                            or np.array_equal(influence, self.influence)):
             return self.near_pairs()
-        obstacles, links = np.nonzero(self.clearance < np.asarray(influence)[:, None])
-        return obstacles, links
+        return _pairs_of(self.clearance < np.asarray(influence)[:, None])
 
     @staticmethod
     def from_dense(clearance: FloatArray, link_points: FloatArray, obstacle_points: FloatArray,
@@ -356,8 +354,16 @@ def _needed(clearance: FloatArray, excluded: np.ndarray, influence: FloatArray
     need = clear < influence[:, None]
     if clear.shape[1]:
         need |= (clear <= clear.min(axis=1, keepdims=True)) & np.isfinite(clear)
-    rows, links = np.nonzero(need)
-    return rows, links
+    return _pairs_of(need)
+
+
+def _pairs_of(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero(mask)`` of a 2-D mask as contiguous arrays. numpy returns two strided
+    views of one (N, 2) array when N > 1, which numba types apart from the contiguous ones
+    of N <= 1: a compiled tick handed both would compile (or load) a second time, in the
+    middle of a run, the first time a second near pair appears."""
+    rows, links = np.nonzero(mask)
+    return np.ascontiguousarray(rows), np.ascontiguousarray(links)
 
 
 def _capsule_transform(a: FloatArray, b: FloatArray) -> tuple[object, float]:

@@ -1373,3 +1373,70 @@ def test_a_subclass_may_set_settings_before_init(early: str) -> None:
     assert controller.joint_task.max_velocity == scenario.settings.max_joint_velocity
     qdot, report = controller.step(scenario.q0, 0.0)
     assert np.all(np.isfinite(qdot)) and report.level_status["joint_limits"] == "ok"
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
+        make_random_snake, random_q, monkeypatch: pytest.MonkeyPatch, method: str) -> None:
+    """Every compiled function the tick calls from Python (controller, distances,
+    kinematics, solvers, tasks) gets the same argument types on every tick: in a world
+    with no near pair and in worlds with many, with a plane (near pairs from the table's
+    mask) and spheres only (the engine's list). numpy's ``nonzero`` of a 2-D mask returns
+    strided views for two or more pairs and contiguous arrays for fewer; numba types the
+    two apart, so a run would compile (or load from the cache) its tick again, mid-run,
+    when a second near pair first appears."""
+    import numba
+    from numba.core.registry import CPUDispatcher
+
+    import hyperik_pin.controller as controller_module
+    import hyperik_pin.kinematics as kinematics_module
+    import hyperik_pin.obstacles as obstacles_module
+    import hyperik_pin.solvers.hqp as hqp_module
+    import hyperik_pin.solvers.linalg as linalg_module
+    import hyperik_pin.solvers.recursive as recursive_module
+    import hyperik_pin.tasks.joint_limits as joint_limits_module
+
+    seen: dict[str, set[tuple[object, ...]]] = {}
+    for module in (controller_module, obstacles_module, kinematics_module, hqp_module,
+                   linalg_module, recursive_module, joint_limits_module):
+        for name, value in list(vars(module).items()):
+            if not isinstance(value, CPUDispatcher):
+                continue
+
+            def spy(*args: object, _f: CPUDispatcher = value, _name: str = name) -> object:
+                seen.setdefault(_name, set()).add(tuple(numba.typeof(a) for a in args))
+                return _f(*args)
+
+            monkeypatch.setattr(module, name, spy)
+    rng = np.random.default_rng(96_000)
+    robot = make_random_snake(rng, "xz", joints=8)
+    q0 = random_q(rng, robot, margin=0.05)
+    kin = Kinematics(robot)
+    kin.update(q0)
+    far_floor = Obstacle("floor", "half_space",
+                         np.array([0.0, 0.0, float(np.min(kin.segment_start[:, 2])) - 2.0]),
+                         0.05, 0.15, normal=np.array([0.0, 0.0, 1.0]))
+    worlds = ((far_floor,), _world(rng, robot, q0, 6, True), _world(rng, robot, q0, 6, True,
+                                                                     floor=False))
+    start = _tip_at(robot, q0)
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return start + np.array([0.1 * np.sin(t), 0.0, -0.1 * t]), np.array([0.1, 0.0, -0.1])
+
+    pair_counts = []
+    for obstacles in worlds:
+        controller = hk.Controller(robot, obstacles, target, method,
+                                   hk.ControllerSettings(dt=0.01),
+                                   PoseTask(position_axes=(0, 2), gain=5.0))
+        assert controller.compiled_rows
+        q = q0.copy()
+        for k in range(15):
+            qdot, _ = controller.step(q, 0.01 * k)
+            assert controller.last_state is not None
+            pair_counts.append(controller.last_state.pairs.near_pairs()[0].size)
+            q = controller.integrate(q, qdot)
+    assert min(pair_counts) == 0 and max(pair_counts) >= 2
+    tick = "recursive_tick" if method == "exact" else "hqp_tick"
+    assert tick in seen
+    several = {name: len(types) for name, types in seen.items() if len(types) > 1}
+    assert not several, f"compiled calls with more than one signature: {several}"
