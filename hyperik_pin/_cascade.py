@@ -143,6 +143,9 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
                                          in_lo[i0:i1], in_hi[i0:i1])
         if code != 0 or not kept:
             return HANDED_OVER, id_parts
+    # True, as a value typed bool: the two calls of the active set with the constants
+    # True and False would each compile a version of their own (5-7 s of a cold start)
+    unit_objective = n >= 0
     n_bounded = 0
     for i in range(n):
         n_bounded += lower[i] > -np.inf or upper[i] < np.inf
@@ -183,7 +186,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
             kc = c_ids.shape[0]
             y, _, duals, _, settled = least_squares_active_set(
                 np.eye(nz), -gradient, np.ascontiguousarray(c_matrix), c_low, c_high,
-                np.zeros(nz), tolerance, 4 * (kc + nz) + 16, True)
+                np.zeros(nz), tolerance, 4 * (kc + nz) + 16, unit_objective)
             if not settled:
                 return HANDED_OVER, id_parts
             x = x + z_basis @ y
@@ -259,7 +262,7 @@ def _run(eq_a: np.ndarray, eq_b: np.ndarray, eq_w: np.ndarray, eq_off: np.ndarra
                 all_high = np.concatenate((c_high, own_high))
                 y, _, duals, used, settled = least_squares_active_set(
                     g, rhs, rows, all_low, all_high, start, tolerance,
-                    4 * (kc + p + nvar) + 16, False)
+                    4 * (kc + p + nvar) + 16, not unit_objective)
                 if not settled:
                     return HANDED_OVER, id_parts
                 iterations = used

@@ -1469,7 +1469,10 @@ def solve_stack(a: np.ndarray, b: np.ndarray, weights: np.ndarray, offsets: np.n
     for k in range(n_levels):
         if offsets[k + 1] > offsets[k]:
             above_last, last = last, k
-    diagonal = True  # the bounds' projector, until a level passes its own
+    # the bounds' projector, until a level passes its own; a runtime value, not the
+    # constant True: numba would compile _level a second time for Literal[bool](True)
+    # (15 s of a cold start) besides the bool the loop unifies it to
+    diagonal = n >= 0
     factors = np.zeros((0, n))
     for k in range(n_levels):
         lo, hi = offsets[k], offsets[k + 1]
