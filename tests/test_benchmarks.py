@@ -206,3 +206,16 @@ def test_latency_main_places_the_worlds_with_the_near_option(
                                                 kin.segment_start, kin.segment_end)
         expected = near if near is not None else max(1, round(step_latency.NEAR_FRACTION * len(world)))
         assert np.count_nonzero(clearance < step_latency.INFLUENCE_DISTANCE) == expected
+
+
+def test_first_ticks_run_changes_its_near_pairs() -> None:
+    """``first_ticks.py``'s world does what it is for: its near pairs go between one and
+    two (and the figures are the run's own: the slowest later tick is at least the
+    median)."""
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    first_ticks = importlib.import_module("first_ticks")
+    row = first_ticks.run_method("exact", 120)
+    assert row["near_pairs_min"] <= 1 < 2 <= row["near_pairs_max"]
+    assert row["pair_changes"] >= 1
+    assert row["max_ms"] >= row["median_ms"] > 0.0 and 1 <= row["max_at"] < 120
