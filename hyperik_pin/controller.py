@@ -296,6 +296,22 @@ class Controller:
                                      ((len(obstacles),), np.float64), ((n,), np.bool_)))
         self._fixed: _FixedInputs | None = None
         self._near_of: tuple[np.ndarray, np.ndarray] = (np.zeros(0, dtype=np.int64),) * 2
+        if obstacles:
+            self._load_rare_kernels()
+
+    def _load_rare_kernels(self) -> None:
+        """Load (or compile) now the compiled functions of the tick's rare paths, which the
+        first ticks of a run may not take: the step check's scaling (forward kinematics
+        alone, :meth:`Kinematics.segments_at`) and the first-order check after a scaled
+        step (:func:`hyperik_pin._kernels.closing_in`). Else the first scaled step of a
+        process loads them mid-run: 11-13 ms in one tick (measured, cache warm). The calls
+        take no near pair and change nothing; their argument types are those of the tick's
+        calls."""
+        n = self.robot.nv
+        self.kinematics.segments_at(self._mid.copy())
+        closing_in(np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=np.int64),
+                   self._derived["obstacle_task"].critical_distance, np.zeros(n),
+                   float(self._settings.dt))
 
     @property
     def settings(self) -> ControllerSettings:

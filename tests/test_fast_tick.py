@@ -1440,3 +1440,60 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     assert tick in seen
     several = {name: len(types) for name, types in seen.items() if len(types) > 1}
     assert not several, f"compiled calls with more than one signature: {several}"
+
+
+_NO_LOAD_AFTER_THE_FIRST_TICK = r'''
+import json, sys
+import numba
+import numpy as np
+from numba.core.registry import CPUDispatcher
+import hyperik_pin as hk
+import hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles
+import hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg, hyperik_pin.solvers.recursive
+import hyperik_pin.tasks.joint_limits
+
+tick, loads = [0], []
+for module in (hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles,
+               hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg,
+               hyperik_pin.solvers.recursive, hyperik_pin.tasks.joint_limits):
+    for name, value in list(vars(module).items()):
+        if isinstance(value, CPUDispatcher):
+            def spy(*args, _f=value, _name=name):
+                if tuple(numba.typeof(a) for a in args) not in _f.signatures:
+                    loads.append((_name, tick[0]))  # this call loads or compiles
+                return _f(*args)
+            setattr(module, name, spy)
+scenario = hk.load_scenario(sys.argv[1])
+controller = scenario.controller(method=sys.argv[2])
+q, first_scaled = scenario.q0, None
+for k, t in enumerate(scenario.times()):
+    tick[0] = k
+    qdot, report = controller.step(q, t)
+    q = controller.integrate(q, qdot)
+    if report.step_scale < 1.0 and first_scaled is None:
+        first_scaled = k
+    if first_scaled is not None and k > first_scaled + 20:
+        break
+print(json.dumps({"loads": [(n, k) for n, k in loads if k > 0], "first_scaled": first_scaled}))
+'''
+
+
+def test_no_tick_after_the_first_loads_a_kernel(tmp_path: Path) -> None:
+    """In a fresh process, nothing the tick calls is compiled or loaded from the cache after
+    the first tick (and its integration), through the first scaled step of the prototype
+    under ``successive`` (tick 1326): the step check's scaling and the first-order check
+    after it load their kernels when the controller is made (they took 11-13 ms in the
+    first scaled tick)."""
+    import json
+    import subprocess
+    import sys
+
+    script = tmp_path / "loads.py"
+    script.write_text(_NO_LOAD_AFTER_THE_FIRST_TICK, encoding="utf-8")
+    config = Path(__file__).resolve().parents[1] / "configs" / "prototype5.yaml"
+    done = subprocess.run([sys.executable, str(script), str(config), "successive"],
+                          capture_output=True, text=True, check=False, timeout=900)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["first_scaled"] is not None and result["first_scaled"] > 1
+    assert result["loads"] == []
