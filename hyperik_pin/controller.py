@@ -14,6 +14,7 @@ import numpy as np
 
 from ._cascade import SOLVED, hqp_tick
 from ._kernels import (
+    ACTIVE_SET_ROWS,
     Q_LANDED,
     Q_NOT_FINITE,
     all_finite,
@@ -312,6 +313,41 @@ class Controller:
         closing_in(np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=np.int64),
                    self._derived["obstacle_task"].critical_distance, np.zeros(n),
                    float(self._settings.dt))
+        if self.uses_inequalities and isinstance(self.solver, HierarchicalQPSolver):
+            self._load_hand_over_kernels(self.solver)
+
+    def _load_hand_over_kernels(self, qp: HierarchicalQPSolver) -> None:
+        """Load now what ``hqp``'s hand-over to the Python cascade runs (the rows formed
+        from Python, the cascade's active set and its backend), which a run takes only on
+        a tick the compiled cascade cannot finish: else that tick loads them (121 ms at 200
+        joints and 100 spheres, measured). Two small problems of this robot's size take the
+        backend (a level of more than ``ACTIVE_SET_ROWS`` rows) and the active set; the
+        solver's warm starts and workspaces are then forgotten (``reset``). The kinematics
+        are left at the middle of the limits, where the next step's measurement replaces
+        them."""
+        fixed = self._fixed_inputs()
+        if not fixed.compiled:
+            return
+        kin, n = self.kinematics, self.robot.nv
+        kin.update(self._mid.copy())
+        state = self.distances.state(kin.segment_start, kin.segment_end)
+        limits, near, tip = self._kernel_inputs(state, kin.tip_position.copy(), np.zeros(3),
+                                                fixed)
+        joint_bounds(*limits)  # the Python cascade's, with the compiled one switched off
+        stack_rows(*near, False, True, *tip)  # type: ignore[call-arg]
+        lower, upper = -np.ones(n), np.ones(n)
+        many = ACTIVE_SET_ROWS + 1
+        pushed = np.zeros((many, n))
+        pushed[np.arange(many), np.arange(many) % n] = 1.0  # q_i >= 0.5: 0 is infeasible
+        pull = np.full((1, n), 1.0 / math.sqrt(n))  # toward -1, against the rows
+        for rows in (pushed, pushed[:1].copy()):
+            qp.solve_levels(StackProblem(lower, upper, (
+                Level(_LEVEL_NAMES[0], EqualityRows.empty(n),
+                      InequalityRows(rows, np.full(rows.shape[0], 0.5),
+                                     np.full(rows.shape[0], np.inf))),
+                Level(_LEVEL_NAMES[1], EqualityRows(pull, -np.ones(1), np.ones(1)),
+                      InequalityRows.empty(n))), self.robot.joint_names))
+        qp.reset()
 
     @property
     def settings(self) -> ControllerSettings:
@@ -568,18 +604,9 @@ class Controller:
         None: the first-order check of :meth:`_clearance_infeasible` on the solution,
         whether qdot is finite, the tip error [m]). ``exact`` and ``successive`` take
         :meth:`_recursive_step`."""
-        kin = self.kinematics
         state, target_pos, target_vel = self._measure(q, t)
-        pairs = state.pairs
-        obs, links = self._near_list(pairs)
-        # the kernels' inputs: the joint bounds', the near pairs' and obstacles', the tip's
-        limits: tuple[Any, ...] = (kin.q, *fixed.limits)
-        near: tuple[Any, ...] = (
-            obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
-            pairs.clearance, state.clearance, state.critical_link, state.link_point,
-            state.normal, kin.joint_jacobian, *fixed.obstacles)
-        tip: tuple[Any, ...] = (kin.tip_support, fixed.axes, kin.tip_position, target_pos,
-                                target_vel, fixed.pose_gain)
+        limits, near, tip = self._kernel_inputs(state, target_pos, target_vel, fixed)
+        obs, links = near[0], near[1]
         names = _LEVEL_NAMES
         start = time.perf_counter()
         qp = cast(HierarchicalQPSolver, self.solver)
@@ -613,6 +640,23 @@ class Controller:
             self.robot.joint_names))
         return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None, None,
                 None)
+
+    def _kernel_inputs(self, state: ObstacleState, target_pos: FloatArray,
+                       target_vel: FloatArray, fixed: _FixedInputs
+                       ) -> tuple[tuple[Any, ...], tuple[Any, ...], tuple[Any, ...]]:
+        """The compiled ``hqp`` tick's inputs at the kinematics' state and ``state``: the
+        joint bounds', the near pairs' and obstacles' (the near pairs first), the tip's."""
+        kin = self.kinematics
+        pairs = state.pairs
+        obs, links = self._near_list(pairs)
+        limits: tuple[Any, ...] = (kin.q, *fixed.limits)
+        near: tuple[Any, ...] = (
+            obs, links, pairs.point_index, pairs.pair_link_points, pairs.pair_normals,
+            pairs.clearance, state.clearance, state.critical_link, state.link_point,
+            state.normal, kin.joint_jacobian, *fixed.obstacles)
+        tip: tuple[Any, ...] = (kin.tip_support, fixed.axes, kin.tip_position, target_pos,
+                                target_vel, fixed.pose_gain)
+        return limits, near, tip
 
     def _near_list(self, pairs: PairDistances) -> tuple[np.ndarray, np.ndarray]:
         """The near pairs (obstacle, link) of the obstacle task's influence distances as they

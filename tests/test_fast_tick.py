@@ -1442,7 +1442,7 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     assert not several, f"compiled calls with more than one signature: {several}"
 
 
-_NO_LOAD_AFTER_THE_FIRST_TICK = r'''
+_NO_LOAD_AFTER_THE_FIRST_TICK = r"""
 import json, sys
 import numba
 import numpy as np
@@ -1452,7 +1452,7 @@ import hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles
 import hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg, hyperik_pin.solvers.recursive
 import hyperik_pin.tasks.joint_limits
 
-tick, loads = [0], []
+tick, loads, hand_overs = [0], [], []
 for module in (hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles,
                hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg,
                hyperik_pin.solvers.recursive, hyperik_pin.tasks.joint_limits):
@@ -1463,19 +1463,57 @@ for module in (hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obsta
                     loads.append((_name, tick[0]))  # this call loads or compiles
                 return _f(*args)
             setattr(module, name, spy)
-scenario = hk.load_scenario(sys.argv[1])
-controller = scenario.controller(method=sys.argv[2])
-q, first_scaled = scenario.q0, None
-for k, t in enumerate(scenario.times()):
+solver_class = hyperik_pin.solvers.hqp.HierarchicalQPSolver
+python_cascade = solver_class.solve_levels
+def counted(self, problem):
+    hand_overs.append(tick[0])
+    return python_cascade(self, problem)
+solver_class.solve_levels = counted
+
+if sys.argv[1] == "scenario":  # a scenario's controller, to its first scaled step
+    scenario = hk.load_scenario(sys.argv[2])
+    controller = scenario.controller(method=sys.argv[3])
+    q, times = scenario.q0, scenario.times()
+else:  # the latency benchmark's robot and world, under hqp, a given number of ticks
+    sys.path.insert(0, sys.argv[2])
+    import step_latency as sl
+    from hyperik_pin.tasks import PoseTask
+    joints, count, ticks = (int(a) for a in sys.argv[3:6])
+    bench = sl.make_robot(joints)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    world = sl.scatter_obstacles(count, kin.segment_start, kin.segment_end,
+                                 seed=sl.world_seed(0, joints, count, None))
+    controller = hk.Controller(bench.robot, world, sl.circle_target(kin.tip_position.copy()),
+                               "hqp", hk.ControllerSettings(dt=sl.DT),
+                               PoseTask(position_axes=(0, 2), gain=10.0))
+    q, times = bench.q_nominal.copy(), sl.DT * np.arange(ticks)
+hand_overs.clear()  # those of the controller's making
+first_scaled = None
+for k, t in enumerate(times):
     tick[0] = k
     qdot, report = controller.step(q, t)
     q = controller.integrate(q, qdot)
     if report.step_scale < 1.0 and first_scaled is None:
         first_scaled = k
-    if first_scaled is not None and k > first_scaled + 20:
+    if sys.argv[1] == "scenario" and first_scaled is not None and k > first_scaled + 20:
         break
-print(json.dumps({"loads": [(n, k) for n, k in loads if k > 0], "first_scaled": first_scaled}))
-'''
+print(json.dumps({"loads": [(n, k) for n, k in loads if k > 0], "first_scaled": first_scaled,
+                  "hand_overs": hand_overs}))
+"""
+
+
+def _loads_after_the_first_tick(tmp_path: Path, *args: str) -> dict:
+    import json
+    import subprocess
+    import sys
+
+    script = tmp_path / "loads.py"
+    script.write_text(_NO_LOAD_AFTER_THE_FIRST_TICK, encoding="utf-8")
+    done = subprocess.run([sys.executable, str(script), *args], capture_output=True,
+                          text=True, check=False, timeout=900)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def test_no_tick_after_the_first_loads_a_kernel(tmp_path: Path) -> None:
@@ -1484,16 +1522,19 @@ def test_no_tick_after_the_first_loads_a_kernel(tmp_path: Path) -> None:
     under ``successive`` (tick 1326): the step check's scaling and the first-order check
     after it load their kernels when the controller is made (they took 11-13 ms in the
     first scaled tick)."""
-    import json
-    import subprocess
-    import sys
-
-    script = tmp_path / "loads.py"
-    script.write_text(_NO_LOAD_AFTER_THE_FIRST_TICK, encoding="utf-8")
     config = Path(__file__).resolve().parents[1] / "configs" / "prototype5.yaml"
-    done = subprocess.run([sys.executable, str(script), str(config), "successive"],
-                          capture_output=True, text=True, check=False, timeout=900)
-    assert done.returncode == 0, done.stderr
-    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result = _loads_after_the_first_tick(tmp_path, "scenario", str(config), "successive")
     assert result["first_scaled"] is not None and result["first_scaled"] > 1
+    assert result["loads"] == []
+
+
+def test_no_tick_after_the_first_loads_a_kernel_when_hqp_hands_over(tmp_path: Path) -> None:
+    """The same for ``hqp``'s hand-over to the Python cascade and its backend, which the
+    latency benchmark's 200-joint, 100-sphere world first needs at tick 94 (an obstacle
+    level of more than 40 rows): the controller loads its kernels when it is made (that
+    tick took 121 ms)."""
+    benchmarks = Path(__file__).resolve().parents[1] / "benchmarks"
+    result = _loads_after_the_first_tick(tmp_path, "latency", str(benchmarks), "200", "100",
+                                         "110")
+    assert result["hand_overs"] and min(result["hand_overs"]) > 1
     assert result["loads"] == []
