@@ -196,6 +196,15 @@ _LEVEL_NAMES = ("obstacles", "pose")
 _NO_LANDING = np.zeros(0)
 
 
+def _plain(x: Any) -> FloatArray:
+    """``x`` as a float64 array that is C-contiguous and writable, the kind the compiled
+    tick is loaded for: ``x`` itself when it is one, else a copy. A read-only or strided
+    array (a caller's view, a ``setflags(write=False)`` buffer) would have numba load or
+    compile another version of every kernel it reaches, in the middle of a run."""
+    a = np.asarray(x, dtype=np.float64)
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class TickReport:
     """Everything measured in one tick (SPEC §7).
@@ -320,19 +329,21 @@ class Controller:
         """Load now what ``hqp``'s hand-over to the Python cascade runs (the rows formed
         from Python, the cascade's active set and its backend), which a run takes only on
         a tick the compiled cascade cannot finish: else that tick loads them (121 ms at 200
-        joints and 100 spheres, measured). Two small problems of this robot's size take the
-        backend (a level of more than ``ACTIVE_SET_ROWS`` rows) and the active set; the
-        solver's warm starts and workspaces are then forgotten (``reset``). The kinematics
-        are left at the middle of the limits, where the next step's measurement replaces
-        them."""
+        joints and 100 spheres, measured). The rows come from a kinematics of its own at
+        the middle of the limits, and two small problems of this robot's size, which take
+        the backend (a level of more than ``ACTIVE_SET_ROWS`` rows) and the active set, go
+        to a solver of its own with ``qp``'s backend and default options: the kernels are
+        the process's, and the controller's kinematics, solver and warm starts are left as
+        they are."""
         fixed = self._fixed_inputs()
         if not fixed.compiled:
             return
-        kin, n = self.kinematics, self.robot.nv
+        kin, n = Kinematics(self.robot), self.robot.nv
         kin.update(self._mid.copy())
         state = self.distances.state(kin.segment_start, kin.segment_end)
-        limits, near, tip = self._kernel_inputs(state, kin.tip_position.copy(), np.zeros(3),
-                                                fixed)
+        limits, near, tip = self._kernel_inputs(kin, state, kin.tip_position.copy(),
+                                                np.zeros(3), fixed)
+        scratch = HierarchicalQPSolver(backend=qp.backend_name)
         joint_bounds(*limits)  # the Python cascade's, with the compiled one switched off
         stack_rows(*near, False, True, *tip)  # type: ignore[call-arg]
         lower, upper = -np.ones(n), np.ones(n)
@@ -341,13 +352,12 @@ class Controller:
         pushed[np.arange(many), np.arange(many) % n] = 1.0  # q_i >= 0.5: 0 is infeasible
         pull = np.full((1, n), 1.0 / math.sqrt(n))  # toward -1, against the rows
         for rows in (pushed, pushed[:1].copy()):
-            qp.solve_levels(StackProblem(lower, upper, (
+            scratch.solve_levels(StackProblem(lower, upper, (
                 Level(_LEVEL_NAMES[0], EqualityRows.empty(n),
                       InequalityRows(rows, np.full(rows.shape[0], 0.5),
                                      np.full(rows.shape[0], np.inf))),
                 Level(_LEVEL_NAMES[1], EqualityRows(pull, -np.ones(1), np.ones(1)),
                       InequalityRows.empty(n))), self.robot.joint_names))
-        qp.reset()
 
     @property
     def settings(self) -> ControllerSettings:
@@ -585,8 +595,7 @@ class Controller:
                                          for i in outside[:4]), joints.max_velocity)
             self._past_limit = past
         target_pos, target_vel = self.target(t)
-        target_pos = np.asarray(target_pos, dtype=float)
-        target_vel = np.asarray(target_vel, dtype=float)
+        target_pos, target_vel = _plain(target_pos), _plain(target_vel)
         if not (target_pos.shape == target_vel.shape == (3,)):
             raise TargetError(f"target at t={t} must be a position and a velocity of shape "
                               f"(3,), got shapes {target_pos.shape}, {target_vel.shape}")
@@ -605,7 +614,8 @@ class Controller:
         whether qdot is finite, the tip error [m]). ``exact`` and ``successive`` take
         :meth:`_recursive_step`."""
         state, target_pos, target_vel = self._measure(q, t)
-        limits, near, tip = self._kernel_inputs(state, target_pos, target_vel, fixed)
+        limits, near, tip = self._kernel_inputs(self.kinematics, state, target_pos, target_vel,
+                                                fixed)
         obs, links = near[0], near[1]
         names = _LEVEL_NAMES
         start = time.perf_counter()
@@ -641,12 +651,11 @@ class Controller:
         return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None, None,
                 None)
 
-    def _kernel_inputs(self, state: ObstacleState, target_pos: FloatArray,
+    def _kernel_inputs(self, kin: Kinematics, state: ObstacleState, target_pos: FloatArray,
                        target_vel: FloatArray, fixed: _FixedInputs
                        ) -> tuple[tuple[Any, ...], tuple[Any, ...], tuple[Any, ...]]:
-        """The compiled ``hqp`` tick's inputs at the kinematics' state and ``state``: the
-        joint bounds', the near pairs' and obstacles' (the near pairs first), the tip's."""
-        kin = self.kinematics
+        """The compiled ``hqp`` tick's inputs at ``kin``'s state and ``state``: the joint
+        bounds', the near pairs' and obstacles' (the near pairs first), the tip's."""
         pairs = state.pairs
         obs, links = self._near_list(pairs)
         limits: tuple[Any, ...] = (kin.q, *fixed.limits)
@@ -769,6 +778,7 @@ class Controller:
     def step(self, q: FloatArray, t: float) -> tuple[FloatArray, TickReport]:
         """One control tick: joint velocity [rad/s] and the tick's report."""
         start = time.perf_counter()
+        q = _plain(q)  # what every compiled call of the tick takes it as
         checked: bool | None = None  # the first-order check, if the solve made it
         fixed = self._fixed_inputs()
         if fixed.compiled and not self.uses_inequalities:
@@ -951,8 +961,7 @@ class Controller:
             StartStateError: ``q`` is not ``nv`` finite angles.
             VelocityError: ``qdot`` is not ``nv`` finite velocities.
         """
-        q = np.asarray(q, dtype=float)
-        qdot = np.asarray(qdot, dtype=float)
+        q, qdot = _plain(q), _plain(qdot)
         lower, upper = self.robot.lower, self.robot.upper
         if q.shape == qdot.shape == lower.shape:  # one compiled loop, which checks finiteness
             try:

@@ -1384,7 +1384,8 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     mask) and spheres only (the engine's list). numpy's ``nonzero`` of a 2-D mask returns
     strided views for two or more pairs and contiguous arrays for fewer; numba types the
     two apart, so a run would compile (or load from the cache) its tick again, mid-run,
-    when a second near pair first appears."""
+    when a second near pair first appears. The same with a read-only or strided measured
+    q and target (the controller takes them as plain arrays)."""
     import numba
     from numba.core.registry import CPUDispatcher
 
@@ -1423,18 +1424,29 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     def target(t: float) -> tuple[np.ndarray, np.ndarray]:
         return start + np.array([0.1 * np.sin(t), 0.0, -0.1 * t]), np.array([0.1, 0.0, -0.1])
 
+    def awkward_target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        # a strided, read-only position and a read-only velocity, as a caller's views may be
+        position, velocity = target(t)
+        every_other = np.repeat(position, 2)[::2]
+        every_other.setflags(write=False)
+        return every_other, np.broadcast_to(velocity, (3,))
+
     pair_counts = []
-    for obstacles in worlds:
-        controller = hk.Controller(robot, obstacles, target, method,
+    for obstacles, goal, awkward in [(w, target, False) for w in worlds] + [
+            (worlds[1], awkward_target, True)]:
+        controller = hk.Controller(robot, obstacles, goal, method,
                                    hk.ControllerSettings(dt=0.01),
                                    PoseTask(position_axes=(0, 2), gain=5.0))
         assert controller.compiled_rows
         q = q0.copy()
         for k in range(15):
+            if awkward:  # the measured q read-only, every other tick strided too
+                q = np.repeat(q, 2)[::2] if k % 2 else q.copy()
+                q.setflags(write=False)
             qdot, _ = controller.step(q, 0.01 * k)
             assert controller.last_state is not None
             pair_counts.append(controller.last_state.pairs.near_pairs()[0].size)
-            q = controller.integrate(q, qdot)
+            q = controller.integrate(q, np.repeat(qdot, 2)[::2] if awkward else qdot)
     assert min(pair_counts) == 0 and max(pair_counts) >= 2
     tick = "recursive_tick" if method == "exact" else "hqp_tick"
     assert tick in seen
@@ -1535,6 +1547,29 @@ def test_no_tick_after_the_first_loads_a_kernel_when_hqp_hands_over(tmp_path: Pa
     tick took 121 ms)."""
     benchmarks = Path(__file__).resolve().parents[1] / "benchmarks"
     result = _loads_after_the_first_tick(tmp_path, "latency", str(benchmarks), "200", "100",
-                                         "110")
+                                         "150")
     assert result["hand_overs"] and min(result["hand_overs"]) > 1
     assert result["loads"] == []
+
+
+def test_the_preload_leaves_a_solver_of_the_users_alone(make_random_snake, random_q) -> None:
+    """The hand-over's kernels are loaded with a solver of the preload's own: a controller
+    whose subclass brings its own ``hqp`` solver (here one that could not solve the preload's
+    problems: one backend iteration, strict) is made without an error, and that solver is
+    the controller's, untouched (no warm start), as is the kinematics' state."""
+    from hyperik_pin.solvers.hqp import HierarchicalQPSolver
+
+    rng = np.random.default_rng(97_000)
+    robot = make_random_snake(rng, "xz", joints=6)
+    q0 = random_q(rng, robot, margin=0.05)
+    obstacles = _world(rng, robot, q0, 3, True)
+    mine = HierarchicalQPSolver(backend_options={"max_iter": 1}, strict=True)
+
+    class Mine(hk.Controller):
+        def __init__(self) -> None:
+            self.solver = mine
+            super().__init__(robot, obstacles, lambda t: (np.zeros(3), np.zeros(3)), "hqp")
+
+    controller = Mine()
+    assert controller.solver is mine and not mine._memory
+    np.testing.assert_array_equal(controller.kinematics.q, np.zeros(robot.nv))
