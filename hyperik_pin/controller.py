@@ -317,11 +317,10 @@ class Controller:
         process loads them mid-run: 11-13 ms in one tick (measured, cache warm). The calls
         take no near pair and change nothing; their argument types are those of the tick's
         calls."""
-        n = self.robot.nv
+        n, none = self.robot.nv, np.zeros(0, dtype=np.int64)
         self.kinematics.segments_at(self._mid.copy())
-        closing_in(np.zeros(0), np.zeros((0, n)), np.zeros(0, dtype=np.int64),
-                   self._derived["obstacle_task"].critical_distance, np.zeros(n),
-                   float(self._settings.dt))
+        self._clearance_infeasible(NearPairs(none, none, np.zeros(0), np.zeros((0, n))),
+                                   np.zeros(n))
         if self.uses_inequalities and isinstance(self.solver, HierarchicalQPSolver):
             self._load_hand_over_kernels(self.solver)
 
@@ -352,12 +351,19 @@ class Controller:
         pushed[np.arange(many), np.arange(many) % n] = 1.0  # q_i >= 0.5: 0 is infeasible
         pull = np.full((1, n), 1.0 / math.sqrt(n))  # toward -1, against the rows
         for rows in (pushed, pushed[:1].copy()):
-            scratch.solve_levels(StackProblem(lower, upper, (
-                Level(_LEVEL_NAMES[0], EqualityRows.empty(n),
-                      InequalityRows(rows, np.full(rows.shape[0], 0.5),
-                                     np.full(rows.shape[0], np.inf))),
-                Level(_LEVEL_NAMES[1], EqualityRows(pull, -np.ones(1), np.ones(1)),
-                      InequalityRows.empty(n))), self.robot.joint_names))
+            scratch.solve_levels(self._hqp_problem(
+                lower, upper, InequalityRows(rows, np.full(rows.shape[0], 0.5),
+                                             np.full(rows.shape[0], np.inf)),
+                EqualityRows(pull, -np.ones(1), np.ones(1))))
+
+    def _hqp_problem(self, lower: FloatArray, upper: FloatArray, obstacle_rows: InequalityRows,
+                     pose_rows: EqualityRows) -> StackProblem:
+        """``hqp``'s two levels with the compiled rows, as its Python cascade takes them:
+        the obstacles' inequality rows, then the tip's equality rows."""
+        n = self.robot.nv
+        return StackProblem(lower, upper, (
+            Level(_LEVEL_NAMES[0], EqualityRows.empty(n), obstacle_rows),
+            Level(_LEVEL_NAMES[1], pose_rows, InequalityRows.empty(n))), self.robot.joint_names)
 
     @property
     def settings(self) -> ControllerSettings:
@@ -521,7 +527,7 @@ class Controller:
                                                               FloatArray, FloatArray]:
         """Kinematics, distances and all task matrices at (q, t), without solving."""
         kin = self.kinematics
-        state, target_pos, target_vel = self._measure(q, t)
+        state, target_pos, target_vel = self._measure(_plain(q), t)
         bounds = self.joint_task.bounds(kin.q, self.settings.dt)
         # J_d of every near pair: the first-order clearance check after the solve, and the
         # per-link inequality rows (the same pairs in the same order)
@@ -559,10 +565,10 @@ class Controller:
         return problem, state, target_pos, bounds.activation
 
     def _measure(self, q: FloatArray, t: float) -> tuple[ObstacleState, FloatArray, FloatArray]:
-        """Check q, bring kinematics (``kinematics.q``) and distances to it, and the target
-        at t: (distances, target position, target velocity)."""
+        """Check q (float64, :func:`_plain`), bring kinematics (``kinematics.q``) and
+        distances to it, and the target at t: (distances, target position, target
+        velocity)."""
         kin = self.kinematics
-        q = np.asarray(q, dtype=float)
         landed, self._landed = self._landed, None
         code = (measured_state(q, _NO_LANDING if landed is None else landed[0])
                 if q.shape == (self.robot.nv,) else Q_NOT_FINITE)
@@ -643,11 +649,9 @@ class Controller:
         eq_a, eq_b, eq_w, _, in_c, in_lo, in_hi, _, near_clear, near_j, alpha = stack_rows(  # type: ignore[call-arg]
             *near, False, True, *tip)
         self._near = NearPairs(obs, links, near_clear, near_j) if obs.size else None
-        n = self.robot.nv
-        solution = qp.solve_levels(StackProblem(bounds[0], bounds[1], (
-            Level(names[0], EqualityRows.empty(n), InequalityRows(in_c, in_lo, in_hi)),
-            Level(names[1], EqualityRows(eq_a, eq_b, eq_w), InequalityRows.empty(n))),
-            self.robot.joint_names))
+        solution = qp.solve_levels(self._hqp_problem(bounds[0], bounds[1],
+                                                     InequalityRows(in_c, in_lo, in_hi),
+                                                     EqualityRows(eq_a, eq_b, eq_w)))
         return (solution, bounds[0], bounds[1], state, target_pos, bounds[2], alpha, None, None,
                 None)
 
@@ -685,7 +689,6 @@ class Controller:
         in one method: each call between the compiled ones costs a control tick of 30 µs
         about a percent."""
         kin = self.kinematics
-        q = np.asarray(q, dtype=float)
         state, target_pos, target_vel = self._measure(q, t)
         pairs = state.pairs
         obs, links = self._near_list(pairs)
@@ -799,8 +802,8 @@ class Controller:
             finite = all_finite(qdot)
         if err is None:
             err = axes_distance(target_pos, self.kinematics.tip_position, fixed.axes)
-        return self._finish(np.asarray(q, dtype=float), t, start, qdot, solution, finite,
-                            checked, state, lower, upper, target_pos, err, h, alpha)
+        return self._finish(q, t, start, qdot, solution, finite, checked, state, lower, upper,
+                            target_pos, err, h, alpha)
 
     def _solved_qdot(self, solution: Solution) -> FloatArray:
         """A solver's qdot as float64, checked to be one velocity per joint: the compiled
