@@ -313,10 +313,10 @@ class Controller:
         """Load (or compile) now the compiled functions of the tick's rare paths, which the
         first ticks of a run may not take: the step check's scaling (forward kinematics
         alone, :meth:`Kinematics.segments_at`) and the first-order check after a scaled
-        step (:func:`hyperik_pin._kernels.closing_in`). Else the first scaled step of a
-        process loads them mid-run: 11-13 ms in one tick (measured, cache warm). The calls
-        take no near pair and change nothing; their argument types are those of the tick's
-        calls."""
+        step (:func:`hyperik_pin._kernels.closing_in`, through
+        :meth:`_clearance_infeasible`). Else the first scaled step of a process loads them
+        mid-run: that tick took 15.8 ms, the next scaled ones 1.0-1.4 (cache warm). The
+        calls take no near pair and change nothing."""
         n, none = self.robot.nv, np.zeros(0, dtype=np.int64)
         self.kinematics.segments_at(self._mid.copy())
         self._clearance_infeasible(NearPairs(none, none, np.zeros(0), np.zeros((0, n))),
@@ -328,20 +328,23 @@ class Controller:
         """Load now what ``hqp``'s hand-over to the Python cascade runs (the rows formed
         from Python, the cascade's active set and its backend), which a run takes only on
         a tick the compiled cascade cannot finish: else that tick loads them (121 ms at 200
-        joints and 100 spheres, measured). The rows come from a kinematics of its own at
-        the middle of the limits, and two small problems of this robot's size, which take
-        the backend (a level of more than ``ACTIVE_SET_ROWS`` rows) and the active set, go
-        to a solver of its own with ``qp``'s backend and default options: the kernels are
-        the process's, and the controller's kinematics, solver and warm starts are left as
-        they are."""
+        joints and 100 spheres, measured). The rows are formed with the kinematics at the
+        middle of the limits, which are then brought back to the q they had (a second
+        Kinematics would cost more than the rest: 1.1 s at 200 joints), and two small
+        problems of this robot's size, which take the backend (a level of more than
+        ``ACTIVE_SET_ROWS`` rows) and the active set, go to a solver of its own with
+        ``qp``'s backend and default options: the kernels are the process's, and the
+        controller's solver and warm starts are left as they are."""
         fixed = self._fixed_inputs()
         if not fixed.compiled:
             return
-        kin, n = Kinematics(self.robot), self.robot.nv
+        kin, n = self.kinematics, self.robot.nv
+        was = kin.q.copy()
         kin.update(self._mid.copy())
         state = self.distances.state(kin.segment_start, kin.segment_end)
         limits, near, tip = self._kernel_inputs(kin, state, kin.tip_position.copy(),
                                                 np.zeros(3), fixed)
+        kin.update(was)
         scratch = HierarchicalQPSolver(backend=qp.backend_name)
         joint_bounds(*limits)  # the Python cascade's, with the compiled one switched off
         stack_rows(*near, False, True, *tip)  # type: ignore[call-arg]

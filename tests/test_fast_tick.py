@@ -1375,6 +1375,12 @@ def test_a_subclass_may_set_settings_before_init(early: str) -> None:
     assert np.all(np.isfinite(qdot)) and report.level_status["joint_limits"] == "ok"
 
 
+#: The modules whose compiled functions the tick calls from Python (the spies' list).
+TICK_MODULES = ("hyperik_pin.controller", "hyperik_pin.kinematics", "hyperik_pin.obstacles",
+                "hyperik_pin.solvers.hqp", "hyperik_pin.solvers.linalg",
+                "hyperik_pin.solvers.recursive", "hyperik_pin.tasks.joint_limits")
+
+
 @pytest.mark.parametrize("method", ["exact", "hqp"])
 def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
         make_random_snake, random_q, monkeypatch: pytest.MonkeyPatch, method: str) -> None:
@@ -1386,20 +1392,13 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     two apart, so a run would compile (or load from the cache) its tick again, mid-run,
     when a second near pair first appears. The same with a read-only or strided measured
     q and target (the controller takes them as plain arrays)."""
+    import importlib
+
     import numba
     from numba.core.registry import CPUDispatcher
 
-    import hyperik_pin.controller as controller_module
-    import hyperik_pin.kinematics as kinematics_module
-    import hyperik_pin.obstacles as obstacles_module
-    import hyperik_pin.solvers.hqp as hqp_module
-    import hyperik_pin.solvers.linalg as linalg_module
-    import hyperik_pin.solvers.recursive as recursive_module
-    import hyperik_pin.tasks.joint_limits as joint_limits_module
-
     seen: dict[str, set[tuple[object, ...]]] = {}
-    for module in (controller_module, obstacles_module, kinematics_module, hqp_module,
-                   linalg_module, recursive_module, joint_limits_module):
+    for module in map(importlib.import_module, TICK_MODULES):
         for name, value in list(vars(module).items()):
             if not isinstance(value, CPUDispatcher):
                 continue
@@ -1455,19 +1454,15 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
 
 
 _NO_LOAD_AFTER_THE_FIRST_TICK = r"""
-import json, sys
+import importlib, json, sys
 import numba
 import numpy as np
 from numba.core.registry import CPUDispatcher
 import hyperik_pin as hk
-import hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles
-import hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg, hyperik_pin.solvers.recursive
-import hyperik_pin.tasks.joint_limits
+import hyperik_pin.solvers.hqp
 
 tick, loads, hand_overs = [0], [], []
-for module in (hyperik_pin.controller, hyperik_pin.kinematics, hyperik_pin.obstacles,
-               hyperik_pin.solvers.hqp, hyperik_pin.solvers.linalg,
-               hyperik_pin.solvers.recursive, hyperik_pin.tasks.joint_limits):
+for module in map(importlib.import_module, sys.argv[1].split(",")):
     for name, value in list(vars(module).items()):
         if isinstance(value, CPUDispatcher):
             def spy(*args, _f=value, _name=name):
@@ -1482,15 +1477,15 @@ def counted(self, problem):
     return python_cascade(self, problem)
 solver_class.solve_levels = counted
 
-if sys.argv[1] == "scenario":  # a scenario's controller, to its first scaled step
-    scenario = hk.load_scenario(sys.argv[2])
-    controller = scenario.controller(method=sys.argv[3])
+if sys.argv[2] == "scenario":  # a scenario's controller, to its first scaled step
+    scenario = hk.load_scenario(sys.argv[3])
+    controller = scenario.controller(method=sys.argv[4])
     q, times = scenario.q0, scenario.times()
 else:  # the latency benchmark's robot and world, under hqp, a given number of ticks
-    sys.path.insert(0, sys.argv[2])
+    sys.path.insert(0, sys.argv[3])
     import step_latency as sl
     from hyperik_pin.tasks import PoseTask
-    joints, count, ticks = (int(a) for a in sys.argv[3:6])
+    joints, count, ticks = (int(a) for a in sys.argv[4:7])
     bench = sl.make_robot(joints)
     kin = hk.Kinematics(bench.robot)
     kin.update(bench.q_nominal)
@@ -1508,7 +1503,7 @@ for k, t in enumerate(times):
     q = controller.integrate(q, qdot)
     if report.step_scale < 1.0 and first_scaled is None:
         first_scaled = k
-    if sys.argv[1] == "scenario" and first_scaled is not None and k > first_scaled + 20:
+    if sys.argv[2] == "scenario" and first_scaled is not None and k > first_scaled + 20:
         break
 print(json.dumps({"loads": [(n, k) for n, k in loads if k > 0], "first_scaled": first_scaled,
                   "hand_overs": hand_overs}))
@@ -1522,8 +1517,8 @@ def _loads_after_the_first_tick(tmp_path: Path, *args: str) -> dict:
 
     script = tmp_path / "loads.py"
     script.write_text(_NO_LOAD_AFTER_THE_FIRST_TICK, encoding="utf-8")
-    done = subprocess.run([sys.executable, str(script), *args], capture_output=True,
-                          text=True, check=False, timeout=900)
+    done = subprocess.run([sys.executable, str(script), ",".join(TICK_MODULES), *args],
+                          capture_output=True, text=True, check=False, timeout=900)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -1532,8 +1527,8 @@ def test_no_tick_after_the_first_loads_a_kernel(tmp_path: Path) -> None:
     """In a fresh process, nothing the tick calls is compiled or loaded from the cache after
     the first tick (and its integration), through the first scaled step of the prototype
     under ``successive`` (tick 1326): the step check's scaling and the first-order check
-    after it load their kernels when the controller is made (they took 11-13 ms in the
-    first scaled tick)."""
+    after it load their kernels when the controller is made (the first scaled tick took
+    15.8 ms, the next ones 1.0-1.4)."""
     config = Path(__file__).resolve().parents[1] / "configs" / "prototype5.yaml"
     result = _loads_after_the_first_tick(tmp_path, "scenario", str(config), "successive")
     assert result["first_scaled"] is not None and result["first_scaled"] > 1
@@ -1556,11 +1551,13 @@ def test_the_preload_leaves_a_solver_of_the_users_alone(make_random_snake, rando
     """The hand-over's kernels are loaded with a solver of the preload's own: a controller
     whose subclass brings its own ``hqp`` solver (here one that could not solve the preload's
     problems: one backend iteration, strict) is made without an error, and that solver is
-    the controller's, untouched (no warm start), as is the kinematics' state."""
+    the controller's, untouched (no warm start). The kinematics, which the preload takes to
+    the middle of the limits (0.25 rad here, asymmetric limits), are back at their q."""
     from hyperik_pin.solvers.hqp import HierarchicalQPSolver
 
     rng = np.random.default_rng(97_000)
     robot = make_random_snake(rng, "xz", joints=6)
+    robot.with_limits(np.full(robot.nv, -0.5), np.full(robot.nv, 1.0))
     q0 = random_q(rng, robot, margin=0.05)
     obstacles = _world(rng, robot, q0, 3, True)
     mine = HierarchicalQPSolver(backend_options={"max_iter": 1}, strict=True)
