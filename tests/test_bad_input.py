@@ -711,9 +711,10 @@ def test_unknown_qp_backend_in_the_python_api(snake5: hk.RobotModel) -> None:
     installed, _, others = message.split("installed here: ", 1)[1].partition("; also known")
     assert installed.split(", ") == list(available_backends())
     missing = [b for b in known_backends() if b not in available_backends()]
-    assert missing  # this machine lacks at least one (gurobi needs a licence)
-    listed = others.split(": ", 1)[1].split(", ")
-    assert listed == missing
+    if missing:
+        assert others.split(": ", 1)[1].split(", ") == missing
+    else:  # every known backend installed: nothing else to name
+        assert others == ""
 
 
 def test_unknown_qp_backend_is_refused_before_the_run(tmp_path: Path) -> None:

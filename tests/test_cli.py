@@ -224,7 +224,8 @@ def test_sigterm_inside_a_writer_that_replaces_the_exit_still_exits_143(
     assert main(["run", str(PROTOTYPE), "--max-steps", "20", "--json", "--out", str(out)]) == 143
     assert "terminated" in capsys.readouterr().err
     assert not out.exists()
-    assert main(["methods"]) == 0  # the next call starts afresh
+    # the next call starts afresh: its error is an error, not a termination
+    assert main(["run", str(tmp_path / "missing.yaml")]) == 2
 
 
 def test_sigterm_leaves_no_traceback_of_what_it_cut_off(
