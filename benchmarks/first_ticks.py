@@ -5,8 +5,9 @@ from numba's cache), no later tick should compile or load again. Each method run
 process of its own (so its first tick is a process's first): an 8-joint planar snake 0.14 m
 above a floor (a half space, so the near pairs come from the distance table's mask, not the
 sphere kernel's list) follows a tip target that moves down and out, so the near pairs go
-from two to one (at tick 76, for every method). Printed per method: the first tick, the median and the
-slowest of the ticks after it (with its index), and the near pairs' range [ms].
+from two to one (at tick 76, for every method). Printed per method: the first tick, the
+median and the slowest of the ticks after it (with its index) [ms], the near pairs' range
+and how many times their count changed.
 
 Examples::
 
