@@ -360,3 +360,45 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
         arrays[longer] = np.zeros(robot.nv + 1)
         with pytest.raises(ValueError, match="must have one length"):
             fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
+
+
+def _data_made(make: object) -> int:
+    """How many Pinocchio ``Data`` objects ``make()`` creates (``Model.createData``)."""
+    made = []
+    original = pin.Model.createData
+
+    def spy(model: pin.Model) -> object:
+        made.append(model)
+        return original(model)
+
+    pin.Model.createData = spy
+    try:
+        make()  # type: ignore[operator]
+    finally:
+        pin.Model.createData = original
+    return len(made)
+
+
+def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) -> None:
+    """A ``Data`` holds tensors of nv³ entries (508 MB, 0.36 s at 200 joints): a serial
+    chain's kinematics make one, lent to the chain's set-up; only a model the chain does
+    not cover makes a second, for :meth:`Kinematics.segments_at`, which then keeps the
+    object's state as it was."""
+    rng = np.random.default_rng(9)
+    robot = make_random_snake(rng, "3d", 4)
+    assert SerialChainFK.applies_to(robot.model)
+    assert _data_made(lambda: Kinematics(robot)) == 1
+    arm = RobotModel.from_example_robot_data("panda", "panda_hand")
+    assert not SerialChainFK.applies_to(arm.model)
+    assert _data_made(lambda: Kinematics(arm)) == 2
+    kin = Kinematics(arm)
+    q0, q1 = random_q(rng, arm), random_q(rng, arm)
+    kin.update(q0)
+    before = kin.segment_start.copy(), kin.segment_end.copy(), kin.tip_position.copy()
+    probed = kin.segments_at(q1)
+    for now, then in zip((kin.segment_start, kin.segment_end, kin.tip_position), before,
+                         strict=True):
+        np.testing.assert_array_equal(now, then)
+    kin.update(q1)
+    np.testing.assert_allclose(np.hstack(probed), np.hstack([kin.segment_start,
+                                                             kin.segment_end]), atol=1e-15)
