@@ -1331,15 +1331,21 @@ def test_settings_keep_the_tasks_and_locks_you_gave() -> None:
         controller.settings = {"dt": 0.01}  # type: ignore[assignment]
 
 
-def test_settings_that_fail_to_apply_change_nothing() -> None:
+def test_settings_that_fail_to_apply_change_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
     """New settings whose solver cannot be made (a backend not installed) leave the old
-    settings, tasks and solver in place; the same settings again rebuild nothing."""
+    settings, tasks and solver in place; the same settings again rebuild nothing. On a
+    machine with every known backend installed, one of qpsolvers' is hidden from it."""
+    import qpsolvers
+
     from hyperik_pin.exceptions import BackendNotInstalledError
-    from hyperik_pin.solvers.qp_backends import available_backends, known_backends
+    from hyperik_pin.solvers.qp_backends import PROXSUITE, available_backends, known_backends
 
     missing = [name for name in known_backends() if name not in available_backends()]
     if not missing:
-        pytest.skip("every known QP backend is installed here")
+        hidden = next(name for name in known_backends() if name != PROXSUITE)
+        monkeypatch.setattr(qpsolvers, "available_solvers",
+                            [name for name in qpsolvers.available_solvers if name != hidden])
+        missing = [hidden]
     scenario = hk.load_scenario(PROTOTYPE_CONFIG)
     controller = scenario.controller("hqp")
     before = (controller.settings, controller.joint_task, controller.solver,
