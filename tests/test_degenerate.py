@@ -15,6 +15,7 @@ kept with the joints left, and a tracking loss is reported; noise on the measure
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -518,3 +519,39 @@ def test_noise_and_lock_together(tmp_path: Path) -> None:
     after = result.t >= 0.3 - 1e-12
     np.testing.assert_array_equal(result.qdot[after, 1], 0.0)
     assert result.summary()["joint_limit_violation_max_rad"] == 0.0
+
+
+@pytest.mark.parametrize("method", GUARDED)
+def test_a_joint_task_assigned_mid_run_with_q_past_its_limit(method: str) -> None:
+    """A joint task of the user's, assigned between ticks with limits that the current q
+    (the step check's landing, so the next tick takes the landed path) is 0.2 rad past:
+    the next tick already says ``joint_limits`` ``degraded``, the joint returns at no more
+    than max_velocity, and the report says ``ok`` once it is back, within the task's limits
+    from then on."""
+    scenario = hk.load_scenario(PROTOTYPE_CONFIG)
+    controller = scenario.controller(method)
+    dt, joint = controller.settings.dt, 1
+    times = scenario.times()[:60]
+    q = scenario.q0.copy()
+    for t in times[:5]:
+        q = controller.integrate(q, controller.step(q, float(t))[0])
+    assert controller._landed is not None and np.array_equal(controller._landed[0], q)
+    task = controller.joint_task
+    lower = task.lower.copy()
+    lower[joint] = q[joint] + 0.2
+    controller.joint_task = dataclasses.replace(task, lower=lower)
+    back = None
+    for k, t in enumerate(times[5:]):
+        past = q[joint] < lower[joint]
+        qdot, report = controller.step(q, float(t))
+        assert np.max(np.abs(qdot)) <= VMAX + 1e-12
+        assert report.level_status["joint_limits"] == ("degraded" if past else "ok"), k
+        if past:
+            assert 0.0 < qdot[joint] <= VMAX
+        elif back is None:
+            back = k
+        if back is not None:
+            assert lower[joint] <= q[joint] <= task.upper[joint]
+        q = controller.integrate(q, qdot)
+    assert back is not None and math.ceil(0.2 / (VMAX * dt)) <= back
+    assert back <= math.ceil(0.2 / (VMAX * dt)) + 3
