@@ -295,6 +295,9 @@ class OurRunner(Runner):
                                         PoseTask(position_axes=(0, 2), gain=10.0))
         self.q = bench.q_nominal.copy()
         self.controller.check_start(self.q)  # no penetration at the start
+        #: The obstacles within d_i of the body at the start of any tick so far (timed or
+        #: not), shape (O,): the others never had a row in any solve (:func:`far_cost`).
+        self.ever_near = np.zeros(len(obstacles), dtype=bool)
 
     def tick(self) -> tuple[float, float, float]:
         controller = self.controller
@@ -302,6 +305,7 @@ class OurRunner(Runner):
         qdot, report = controller.step(self.q, self.k * DT)
         self.q = controller.integrate(self.q, qdot)
         elapsed = time.perf_counter() - begin
+        self.ever_near |= report.clearance < controller.distances.influence
         return elapsed, report.ee_error, float(np.min(report.clearance, initial=math.inf))
 
     def near_counts(self) -> tuple[int, int] | None:
@@ -363,6 +367,60 @@ def interleave(runners: Sequence[Runner], ticks: int, warmup: int, rounds: int) 
         share = ticks // rounds + (1 if r < ticks % rounds else 0)
         for runner in runners:
             runner.run(share)
+
+
+@dataclass(frozen=True)
+class FarCost:
+    """What the obstacles that stay beyond d_i cost one configuration (:func:`far_cost`).
+
+    Attributes:
+        joints, obstacles, method: The configuration.
+        far: Its obstacles that never came within d_i of the body in the main run.
+        median_us: Median tick in the whole world [µs].
+        near_only_median_us: Median tick in the same world without those [µs].
+        ratio: ``median_us / near_only_median_us``.
+        same_q: The two runs ended at the same q to the bit (the far obstacles changed no
+            solve: the comparison is like for like).
+    """
+
+    joints: int
+    obstacles: int
+    method: str
+    far: int
+    median_us: float
+    near_only_median_us: float
+    ratio: float
+    same_q: bool
+
+
+def far_cost(bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str,
+             target: TargetFunction, ever_near: np.ndarray, ticks: int, warmup: int, rounds: int,
+             qp_backend: str | None = None) -> FarCost | None:
+    """The cost of the obstacles that stay beyond d_i, in a world as it is: the world of a
+    run, against the same world without the obstacles that run never had within d_i
+    (``ever_near``, :attr:`OurRunner.ever_near`), each from the start, run in turn as
+    :func:`interleave` runs them, for as many ticks as the first run. Those obstacles give
+    no row to any solve, so the two runs make the same solves on the same trajectory
+    (checked: ``same_q``) and differ only by what the far obstacles cost: the distances, the
+    step check's landing, the arrays that grow with them. None if no obstacle is far."""
+    kept = tuple(o for o, near in zip(obstacles, ever_near, strict=True) if near)
+    if len(kept) == len(obstacles):
+        return None
+    whole = OurRunner(bench, obstacles, method, target, qp_backend)
+    near_only = OurRunner(bench, kept, method, target, qp_backend)
+    interleave([whole, near_only], ticks, warmup, rounds)
+    a, b = whole.timing(), near_only.timing()
+    return FarCost(bench.joints, len(obstacles), method, len(obstacles) - len(kept), a.median_us,
+                   b.median_us, a.median_us / b.median_us,
+                   bool(np.array_equal(whole.q, near_only.q)))
+
+
+def far_cost_line(cost: FarCost) -> str:
+    """One line of :func:`far_cost`'s result."""
+    same = "the same q to the bit" if cost.same_q else "q differs: NOT like for like"
+    return (f"{cost.joints} joints, {cost.method}, {cost.obstacles} obstacles: without the {cost.far} "
+            f"that never came within d_i {cost.near_only_median_us:.0f} µs, with them "
+            f"{cost.median_us:.0f} µs: {cost.ratio:.2f}x ({same})")
 
 
 # ------------------------------------------------------------------------ output
@@ -457,6 +515,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                              f"(default: {round(100 * NEAR_FRACTION)}%% of them, at least one); with a "
                              "fixed count the worlds are nested: more obstacles add only far ones "
                              "to the same world")
+    parser.add_argument("--far-cost", action="store_true",
+                        help="after each joint count, run each of our configurations again from "
+                             "the start, in turn with the same world without the obstacles that never "
+                             "came within d_i, and print what those cost (far_cost)")
     parser.add_argument("--json", action="store_true", help="print one JSON list of rows")
     parser.add_argument("--plot", type=Path, help="write a log-scale plot of tick time against joints")
     parser.add_argument("--plot-obstacles", type=int, default=20,
@@ -478,7 +540,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     rows: list[Row] = []
-    total = len(args.joints) * (1 + len(args.obstacles) * len(args.methods))
+    far_costs: list[FarCost] = []
+    total = len(args.joints) * (1 + len(args.obstacles) * len(args.methods) * (1 + args.far_cost))
     done = 0
     clock = time.perf_counter()
 
@@ -494,10 +557,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         target = circle_target(kin.tip_position.copy())
         pink_runner = PinkRunner(bench, target, args.pink_solver)
         ours: dict[tuple[int, str], OurRunner] = {}
+        worlds: dict[int, tuple[hk.Obstacle, ...]] = {}
         for count in args.obstacles:
-            obstacles = scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                          seed=world_seed(args.seed, joints, count, args.near),
-                                          near_count=args.near)
+            worlds[count] = obstacles = scatter_obstacles(
+                count, kin.segment_start, kin.segment_end,
+                seed=world_seed(args.seed, joints, count, args.near), near_count=args.near)
             for method in args.methods:
                 ours[count, method] = OurRunner(bench, obstacles, method, target, args.qp_backend)
         interleave([pink_runner, *ours.values()], args.ticks, args.warmup, args.rounds)
@@ -513,12 +577,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"p99 {timing.p99_us:.0f} µs, ours/pink {rows[-1].ratio:.2f}, tip error max "
                      f"{timing.ee_error_max_m * 1e3:.2f} mm, clearance min {timing.clearance_min_m * 1e3:.1f} mm, "
                      f"near obstacles {timing.near_obstacles:g}, near pairs {timing.near_pairs:g}")
+        if args.far_cost:
+            for (count, method), runner in ours.items():
+                cost = far_cost(bench, worlds[count], method, target, runner.ever_near,
+                                args.ticks, args.warmup, args.rounds, args.qp_backend)
+                if cost is not None:
+                    far_costs.append(cost)
+                progress(far_cost_line(cost) if cost is not None
+                         else f"N={joints:3d} O={count:3d} {method}: every obstacle came within d_i")
     if args.json:
         print(json.dumps([asdict(r) for r in rows], indent=1))
     else:
         print_table(rows, args.ticks, args.pink_solver)
     # the growth with the obstacle count: after the table, or on stderr beside the JSON
-    for line in growth(rows):
+    for line in growth(rows) + [far_cost_line(cost) for cost in far_costs]:
         print(line, file=sys.stderr if args.json else sys.stdout)
     if args.plot is not None:
         plot(rows, args.plot_obstacles, args.plot, args.ticks, args.pink_solver)

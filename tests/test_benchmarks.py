@@ -203,6 +203,75 @@ def test_latency_main_places_the_worlds_with_the_near_option(
     assert nested == (near is not None)
 
 
+def _small_world(near: int, count: int):  # type: ignore[no-untyped-def]
+    """A 6-joint benchmark snake, its target and a world of ``count`` spheres, ``near`` of
+    them within d_i at the start."""
+    step_latency = _step_latency()
+    bench = step_latency.make_robot(6)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    target = step_latency.circle_target(kin.tip_position.copy())
+    obstacles = step_latency.scatter_obstacles(count, kin.segment_start, kin.segment_end,
+                                               seed=3, near_count=near)
+    return step_latency, bench, kin, target, obstacles
+
+
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_latency_far_cost_compares_like_with_like(method: str) -> None:
+    """``OurRunner.ever_near`` marks the obstacles within d_i of the body at the start of any
+    tick (checked against the benchmark's numpy clearance along a run whose measured q is
+    set twice, so that one more sphere comes within d_i for a while), and
+    ``far_cost`` runs the world against itself without the others: the same q to the bit at
+    the end, each run as many ticks as the first, the near-only world the near obstacles in
+    their order."""
+    step_latency, bench, kin, target, obstacles = _small_world(2, 10)
+    assert len(obstacles) == 10
+    runner = step_latency.OurRunner(bench, obstacles, method, target)
+    centers = np.array([o.center for o in obstacles])
+    radii = np.array([o.radius for o in obstacles])
+    influence = np.array([o.influence_distance for o in obstacles])
+    expected = np.zeros(len(obstacles), dtype=bool)
+    for k in range(30):
+        if k in (10, 20):  # the body curled 2 % more (one more sphere near), then back
+            runner.q = bench.q_nominal * (1.02 if k == 10 else 1.0)
+        kin.update(runner.q)
+        now = step_latency.body_clearance(centers, radii, kin.segment_start,
+                                          kin.segment_end) < influence
+        expected |= now
+        runner.tick()
+        runner.k += 1
+    np.testing.assert_array_equal(runner.ever_near, expected)
+    assert np.count_nonzero(now) < np.count_nonzero(expected) < len(obstacles)
+    built: list[tuple[hk.Obstacle, ...]] = []
+    runners: list[Any] = []
+    original = step_latency.OurRunner
+
+    class Recording(original):  # type: ignore[misc, valid-type]
+        def __init__(self, bench: Any, world: tuple[hk.Obstacle, ...], *args: Any) -> None:
+            super().__init__(bench, world, *args)
+            built.append(world)
+            runners.append(self)
+
+    step_latency.OurRunner = Recording
+    try:
+        cost = step_latency.far_cost(bench, obstacles, method, target, runner.ever_near,
+                                     ticks=20, warmup=3, rounds=2)
+    finally:
+        step_latency.OurRunner = original
+    assert cost is not None and cost.same_q
+    assert cost.far == len(obstacles) - np.count_nonzero(expected)
+    assert built[0] == obstacles
+    assert [o.name for o in built[1]] == [o.name for o, e in zip(obstacles, expected, strict=True) if e]
+    assert runners[0].k == runners[1].k == 3 + 20 + 2  # warm-up, ticks, each slice's first
+    np.testing.assert_array_equal(runners[0].q, runners[1].q)
+    assert cost.ratio == cost.median_us / cost.near_only_median_us
+    line = step_latency.far_cost_line(cost)
+    assert f"without the {cost.far} that never came within d_i" in line
+    assert "the same q to the bit" in line
+    assert step_latency.far_cost(bench, obstacles, method, target,
+                                 np.ones(len(obstacles), dtype=bool), 2, 0, 1) is None
+
+
 def test_first_ticks_run_changes_its_near_pairs() -> None:
     """``first_ticks.py``'s world does what it is for: its near pairs go between one and
     two."""
