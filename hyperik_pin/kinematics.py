@@ -42,7 +42,7 @@ class SerialChainFK:
     def __init__(self, model: object, data: Any = None) -> None:
         """``data``: a Pinocchio ``Data`` of ``model`` to read the joint axes with (left at
         the neutral configuration); by default one of its own. A ``Data`` holds tensors of
-        nv³ entries (508 MB and 0.36 s to make at 200 joints, measured with Pinocchio
+        nv³ entries (0.36 s to make at 200 joints, a peak of about 520 MB, with Pinocchio
         4.1), so :class:`Kinematics` lends its own."""
         import pinocchio as pin
 
@@ -185,7 +185,7 @@ class Kinematics:
         self._pin = pin
         self.robot = robot
         # one Pinocchio Data, lent to the chain's set-up below: a Data's size and making
-        # grow as nv³ (508 MB and 0.36 s each at 200 joints); this object used to make
+        # grow as nv³ (0.36 s and 266 MB resident each at 200 joints); this object used to make
         # three, 1.2 s of a 200-joint controller's making
         self._data = robot.model.createData()
         self._data_stale = False  # a planar update leaves Pinocchio's data for when it is read

@@ -380,7 +380,7 @@ def _data_made(make: object) -> int:
 
 
 def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) -> None:
-    """A ``Data`` holds tensors of nv³ entries (508 MB, 0.36 s at 200 joints): a serial
+    """A ``Data`` holds tensors of nv³ entries (0.36 s to make at 200 joints): a serial
     chain's kinematics make one, lent to the chain's set-up; only a model the chain does
     not cover makes a second, for :meth:`Kinematics.segments_at`, which then keeps the
     object's state as it was."""
@@ -388,6 +388,7 @@ def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) ->
     robot = make_random_snake(rng, "3d", 4)
     assert SerialChainFK.applies_to(robot.model)
     assert _data_made(lambda: Kinematics(robot)) == 1
+    assert Kinematics(robot)._probe_data is None
     arm = RobotModel.from_example_robot_data("panda", "panda_hand")
     assert not SerialChainFK.applies_to(arm.model)
     assert _data_made(lambda: Kinematics(arm)) == 2
