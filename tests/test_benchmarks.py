@@ -272,6 +272,15 @@ def test_latency_far_cost_compares_like_with_like(method: str) -> None:
                                  np.ones(len(obstacles), dtype=bool), 2, 0, 1) is None
 
 
+@pytest.mark.parametrize("method", ["exact", "hqp"])
+def test_making_a_controller_makes_one_pinocchio_data(method: str) -> None:
+    """``controller_making.py``'s count: a controller of a serial chain, with its world and
+    (``hqp``) its hand-over preload, creates one Pinocchio ``Data`` (each holds nv³
+    tensors); three before 276ffb0."""
+    row = _benchmark("controller_making").measure(6, 5, method, repeat=1)
+    assert row["data_made"] == 1
+
+
 def test_first_ticks_run_changes_its_near_pairs() -> None:
     """``first_ticks.py``'s world does what it is for: its near pairs go between one and
     two."""

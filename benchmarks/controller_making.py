@@ -1,0 +1,126 @@
+"""What making a controller costs as the robot grows: time, Pinocchio ``Data`` objects, memory.
+
+For the latency benchmark's planar snakes (``step_latency.make_robot``) of N joints with
+its default scatter of O spheres, this makes ``--repeat`` controllers in turn per method
+and prints the median time to make one [s], how many Pinocchio ``Data`` objects the making
+created (``Model.createData`` calls: each holds tensors of nv³ entries, 0.36 s to make and
+266 MB resident at 200 joints), and the resident memory one live controller adds to the
+process [MB] (``/proc/self/statm``, Linux; measured on the first controller of each
+method, kept alive while it is read). The robot and its world are made before the clock
+starts; each method's kernels are loaded by a first controller that is not timed.
+
+Examples::
+
+    .venv/bin/python benchmarks/controller_making.py
+    .venv/bin/python benchmarks/controller_making.py --joints 200 --obstacles 100 --repeat 5
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse
+import gc
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the benchmark robots and worlds
+import step_latency
+
+import hyperik_pin as hk
+
+
+def resident_mb() -> float:
+    """The process's resident memory [MB] (Linux)."""
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def counting_data(make: Callable[[], Any]) -> tuple[Any, int]:
+    """``make()``'s result and the Pinocchio ``Data`` objects it created."""
+    import pinocchio as pin
+
+    made = 0
+    original = pin.Model.createData
+
+    def spy(model: Any) -> Any:
+        nonlocal made
+        made += 1
+        return original(model)
+
+    pin.Model.createData = spy
+    try:
+        return make(), made
+    finally:
+        pin.Model.createData = original
+
+
+def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, Any]:
+    """One configuration's figures: median seconds to make a controller, ``Data`` objects
+    made per controller, resident MB one controller adds."""
+    bench = step_latency.make_robot(joints)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    world = step_latency.scatter_obstacles(
+        obstacles, kin.segment_start, kin.segment_end,
+        seed=step_latency.world_seed(0, joints, obstacles, None))
+    target = step_latency.circle_target(kin.tip_position.copy())
+    del kin
+    settings = hk.ControllerSettings(dt=step_latency.DT)
+
+    def make() -> hk.Controller:
+        return hk.Controller(bench.robot, world, target, method, settings)
+
+    make()  # the kernels' first load, not timed (dropped at once)
+    gc.collect()
+    before = resident_mb()
+    controller, data_made = counting_data(make)
+    added = resident_mb() - before
+    del controller
+    times = []
+    for _ in range(repeat):
+        gc.collect()
+        start = time.perf_counter()
+        controller = make()
+        times.append(time.perf_counter() - start)
+        del controller
+    return {"joints": joints, "obstacles": obstacles, "method": method,
+            "median_s": statistics.median(times), "data_made": data_made,
+            "resident_added_mb": added}
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--joints", type=int, nargs="+", default=[50, 100, 200])
+    parser.add_argument("--obstacles", type=int, default=100)
+    parser.add_argument("--methods", nargs="+", default=["exact", "hqp"],
+                        choices=step_latency.METHODS)
+    parser.add_argument("--repeat", type=int, default=3, help="timed controllers (default 3)")
+    args = parser.parse_args(argv)
+    if args.repeat < 1 or min(args.joints) < 2 or args.obstacles < 1:
+        parser.error("--repeat and --obstacles must be >= 1, every --joints >= 2")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    print(f"{'joints':>6} {'obst':>5} {'method':>10} {'make [s]':>9} {'Data':>5} {'+RSS [MB]':>10}")
+    for joints in args.joints:
+        for method in args.methods:
+            row = measure(joints, args.obstacles, method, args.repeat)
+            print(f"{row['joints']:>6} {row['obstacles']:>5} {row['method']:>10} "
+                  f"{row['median_s']:>9.3f} {row['data_made']:>5} {row['resident_added_mb']:>10.0f}",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
