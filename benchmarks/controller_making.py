@@ -28,7 +28,7 @@ import gc
 import statistics
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,31 +36,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the benchmark robots
 import step_latency
 
 import hyperik_pin as hk
+from hyperik_pin.testing import pinocchio_data_made
 
 
 def resident_mb() -> float:
     """The process's resident memory [MB] (Linux)."""
     with open("/proc/self/statm") as handle:
         return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
-def counting_data(make: Callable[[], Any]) -> tuple[Any, int]:
-    """``make()``'s result and the Pinocchio ``Data`` objects it created."""
-    import pinocchio as pin
-
-    made = 0
-    original = pin.Model.createData
-
-    def spy(model: Any) -> Any:
-        nonlocal made
-        made += 1
-        return original(model)
-
-    pin.Model.createData = spy
-    try:
-        return make(), made
-    finally:
-        pin.Model.createData = original
 
 
 def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, Any]:
@@ -82,7 +64,7 @@ def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, 
     make()  # the kernels' first load, not timed (dropped at once)
     gc.collect()
     before = resident_mb()
-    controller, data_made = counting_data(make)
+    controller, data_made = pinocchio_data_made(make)
     added = resident_mb() - before
     del controller
     times = []

@@ -378,7 +378,6 @@ class FarCost:
         far: Its obstacles that never came within d_i of the body in the main run.
         median_us: Median tick in the whole world [µs].
         near_only_median_us: Median tick in the same world without those [µs].
-        ratio: ``median_us / near_only_median_us``.
         same_q: The two runs ended at the same q to the bit (the far obstacles changed no
             solve: the comparison is like for like).
     """
@@ -389,8 +388,12 @@ class FarCost:
     far: int
     median_us: float
     near_only_median_us: float
-    ratio: float
     same_q: bool
+
+    @property
+    def ratio(self) -> float:
+        """``median_us / near_only_median_us``: what the far obstacles cost."""
+        return self.median_us / self.near_only_median_us
 
 
 def far_cost(bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str,
@@ -411,8 +414,7 @@ def far_cost(bench: BenchRobot, obstacles: tuple[hk.Obstacle, ...], method: str,
     interleave([whole, near_only], ticks, warmup, rounds)
     a, b = whole.timing(), near_only.timing()
     return FarCost(bench.joints, len(obstacles), method, len(obstacles) - len(kept), a.median_us,
-                   b.median_us, a.median_us / b.median_us,
-                   bool(np.array_equal(whole.q, near_only.q)))
+                   b.median_us, bool(np.array_equal(whole.q, near_only.q)))
 
 
 def far_cost_line(cost: FarCost) -> str:

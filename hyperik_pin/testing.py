@@ -36,6 +36,9 @@ The rules (:func:`run_checked`), after every step of the closed loop
   clear is a broken guarantee. It is *unguarded* when every penetrating link was at least
   d_i from the obstacle (or inside one of its entrance zones) on the tick before: no row
   of the obstacle level could see it coming.
+
+And one count shared by a test and a benchmark (``benchmarks/controller_making.py``):
+:func:`pinocchio_data_made`, the Pinocchio ``Data`` objects a call creates.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ __all__ = [
     "RandomWorld",
     "Violation",
     "WorldParameters",
+    "pinocchio_data_made",
     "random_obstacle",
     "random_rotation",
     "random_snake_spec",
@@ -225,6 +229,27 @@ class CheckedRun:
                 and close(self.clearance, other.clearance)
                 and np.array_equal(self.declared, other.declared)
                 and np.array_equal(self.level_status, other.level_status))
+
+
+def pinocchio_data_made(make: Callable[[], object]) -> tuple[object, int]:
+    """``make()``'s result and how many Pinocchio ``Data`` objects it created
+    (``Model.createData`` calls). A ``Data`` holds tensors of nv³ entries: 0.36 s to make
+    at 200 joints."""
+    import pinocchio as pin
+
+    made = 0
+    original = pin.Model.createData
+
+    def counted(model: object) -> object:
+        nonlocal made
+        made += 1
+        return original(model)
+
+    pin.Model.createData = counted
+    try:
+        return make(), made
+    finally:
+        pin.Model.createData = original
 
 
 # ------------------------------------------------------------------------ generators

@@ -102,6 +102,19 @@ def test_latency_growth_lines_compare_each_count_with_the_fewest() -> None:
     assert lines[1].endswith("near obstacles 2 -> 10, near pairs 4 -> 20")
 
 
+def _small_world(near: int, count: int, seed: int = 3):  # type: ignore[no-untyped-def]
+    """A 6-joint benchmark snake, its kinematics at the nominal posture, its target and a world
+    of ``count`` spheres, ``near`` of them within d_i at the start."""
+    step_latency = _step_latency()
+    bench = step_latency.make_robot(6)
+    kin = hk.Kinematics(bench.robot)
+    kin.update(bench.q_nominal)
+    target = step_latency.circle_target(kin.tip_position.copy())
+    obstacles = step_latency.scatter_obstacles(count, kin.segment_start, kin.segment_end,
+                                               seed=seed, near_count=near)
+    return step_latency, bench, kin, target, obstacles
+
+
 @pytest.mark.parametrize("method", ["exact", "hqp"])
 def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str) -> None:
     """``OurRunner.near_counts`` counts what its name says: on a 6-joint snake, after each
@@ -109,13 +122,7 @@ def test_latency_near_counts_match_the_clearances_of_the_tick_start(method: str)
     at the tick's start, checked against the benchmark's own numpy clearance
     (:func:`pair_clearance`) at that configuration; for both compiled paths
     of the controller (``exact``'s and ``hqp``'s)."""
-    step_latency = _step_latency()
-    bench = step_latency.make_robot(6)
-    kin = hk.Kinematics(bench.robot)
-    kin.update(bench.q_nominal)
-    target = step_latency.circle_target(kin.tip_position.copy())
-    obstacles = step_latency.scatter_obstacles(8, kin.segment_start, kin.segment_end, seed=1,
-                                               near_count=4)
+    step_latency, bench, kin, target, obstacles = _small_world(4, 8, seed=1)
     runner = step_latency.OurRunner(bench, obstacles, method, target)
     centers = np.array([o.center for o in obstacles])
     radii = np.array([o.radius for o in obstacles])
@@ -203,21 +210,9 @@ def test_latency_main_places_the_worlds_with_the_near_option(
     assert nested == (near is not None)
 
 
-def _small_world(near: int, count: int):  # type: ignore[no-untyped-def]
-    """A 6-joint benchmark snake, its target and a world of ``count`` spheres, ``near`` of
-    them within d_i at the start."""
-    step_latency = _step_latency()
-    bench = step_latency.make_robot(6)
-    kin = hk.Kinematics(bench.robot)
-    kin.update(bench.q_nominal)
-    target = step_latency.circle_target(kin.tip_position.copy())
-    obstacles = step_latency.scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                               seed=3, near_count=near)
-    return step_latency, bench, kin, target, obstacles
-
-
 @pytest.mark.parametrize("method", ["exact", "hqp"])
-def test_latency_far_cost_compares_like_with_like(method: str) -> None:
+def test_latency_far_cost_compares_like_with_like(method: str,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     """``OurRunner.ever_near`` marks the obstacles within d_i of the body at the start of any
     tick (checked against the benchmark's numpy clearance along a run whose measured q is
     set twice, so that one more sphere comes within d_i for a while), and
@@ -252,19 +247,15 @@ def test_latency_far_cost_compares_like_with_like(method: str) -> None:
             built.append(world)
             runners.append(self)
 
-    step_latency.OurRunner = Recording
-    try:
-        cost = step_latency.far_cost(bench, obstacles, method, target, runner.ever_near,
-                                     ticks=20, warmup=3, rounds=2)
-    finally:
-        step_latency.OurRunner = original
+    monkeypatch.setattr(step_latency, "OurRunner", Recording)
+    cost = step_latency.far_cost(bench, obstacles, method, target, runner.ever_near,
+                                 ticks=20, warmup=3, rounds=2)
     assert cost is not None and cost.same_q
     assert cost.far == len(obstacles) - np.count_nonzero(expected)
     assert built[0] == obstacles
     assert [o.name for o in built[1]] == [o.name for o, e in zip(obstacles, expected, strict=True) if e]
     assert runners[0].k == runners[1].k == 3 + 20 + 2  # warm-up, ticks, each slice's first
     np.testing.assert_array_equal(runners[0].q, runners[1].q)
-    assert cost.ratio == cost.median_us / cost.near_only_median_us
     line = step_latency.far_cost_line(cost)
     assert f"without the {cost.far} that never came within d_i" in line
     assert "the same q to the bit" in line

@@ -13,6 +13,7 @@ import pytest
 import hyperik_pin as hk
 from hyperik_pin import Kinematics, RobotModel
 from hyperik_pin.kinematics import SerialChainFK
+from hyperik_pin.testing import pinocchio_data_made
 from hyperik_pin.urdf import SnakeSpec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -362,23 +363,6 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
             fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
 
 
-def _data_made(make: object) -> int:
-    """How many Pinocchio ``Data`` objects ``make()`` creates (``Model.createData``)."""
-    made = []
-    original = pin.Model.createData
-
-    def spy(model: pin.Model) -> object:
-        made.append(model)
-        return original(model)
-
-    pin.Model.createData = spy
-    try:
-        make()  # type: ignore[operator]
-    finally:
-        pin.Model.createData = original
-    return len(made)
-
-
 def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) -> None:
     """A ``Data`` holds tensors of nv³ entries (0.36 s to make at 200 joints): a serial
     chain's kinematics make one, lent to the chain's set-up; only a model the chain does
@@ -387,11 +371,11 @@ def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) ->
     rng = np.random.default_rng(9)
     robot = make_random_snake(rng, "3d", 4)
     assert SerialChainFK.applies_to(robot.model)
-    assert _data_made(lambda: Kinematics(robot)) == 1
+    assert pinocchio_data_made(lambda: Kinematics(robot))[1] == 1
     assert Kinematics(robot)._probe_data is None
     arm = RobotModel.from_example_robot_data("panda", "panda_hand")
     assert not SerialChainFK.applies_to(arm.model)
-    assert _data_made(lambda: Kinematics(arm)) == 2
+    assert pinocchio_data_made(lambda: Kinematics(arm))[1] == 2
     kin = Kinematics(arm)
     q0, q1 = random_q(rng, arm), random_q(rng, arm)
     kin.update(q0)
