@@ -313,7 +313,8 @@ def render_xacro(path: str | os.PathLike[str], mappings: Mapping[str, str], *, t
                 doc = xacro.process_file(str(file), mappings=xacro_args)
         except Exception as error:  # xacro raises XacroException, ExpatError, ...
             reason = str(error).strip() or repr(error)
-            raise XacroError(f"xacro failed on {file} with arguments {arguments}: {reason}") from error
+            raise XacroError(f"xacro failed on {file} with arguments {_brief(arguments)}: "
+                             f"{reason}") from error
         finally:
             for line in captured.getvalue().splitlines():
                 if line.strip():
@@ -323,6 +324,17 @@ def render_xacro(path: str | os.PathLike[str], mappings: Mapping[str, str], *, t
     text: str = doc.toprettyxml(indent="  ")
     logger.debug("rendered %s with %s (%d characters)", file, arguments, len(text))
     return text
+
+
+def _brief(arguments: Mapping[str, str], width: int = 60) -> str:
+    """``arguments`` for a message, each value cut to about ``width`` characters (a
+    500-joint snake's lengths and limits run to thousands)."""
+    def cut(value: str) -> str:
+        if len(value) <= width:
+            return repr(value)
+        return f"{value[:width]!r}... ({len(value.split())} tokens)"
+
+    return "{" + ", ".join(f"{key!r}: {cut(value)}" for key, value in arguments.items()) + "}"
 
 
 def render_snake_urdf(spec: SnakeSpec) -> str:

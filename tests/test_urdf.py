@@ -413,6 +413,43 @@ def test_template_checks_its_own_arguments(mappings: dict[str, str], fragment: s
     assert repr(mappings)[1:-1] in message  # the argument values
 
 
+def test_a_long_snake_renders_within_a_shallow_recursion() -> None:
+    """The template splits the chain in halves (a recursion log2(N) deep): 64 joints
+    render with room for 150 more Python frames, in order and chained, where a macro
+    calling itself for the next joint needed about four frames per joint (it failed past
+    about 250 joints with Python's default limit)."""
+    import inspect
+    import sys
+
+    joints = 64
+    spec = SnakeSpec.uniform(joints, 0.05, (None,) + (1.0,) * (joints - 1), plane="3d")
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(len(inspect.stack(0)) + 150)
+    try:
+        text = render_snake_urdf(spec)
+    finally:
+        sys.setrecursionlimit(limit)
+    model = pin.buildModelFromXML(text)
+    assert model.nq == joints
+    names = [str(model.names[j]) for j in range(1, model.njoints)]
+    assert names == [f"joint_{k}" for k in range(1, joints + 1)]
+    assert list(model.parents)[1:] == list(range(joints))  # a chain, joint k on joint k - 1
+    assert text.index('name="tip_joint"') > text.index(f'name="link_{joints}"')
+
+
+def test_a_failed_render_cuts_long_arguments_in_its_message() -> None:
+    """A 500-joint snake's arguments run to thousands of characters: the message names
+    each argument and cuts its value, with the number of tokens."""
+    lengths = " ".join(["0.01"] * 499 + ["-0.01"])
+    with pytest.raises(XacroError) as raised:
+        render_xacro(SNAKE_TEMPLATE, {"joints": "500", "link_lengths": lengths,
+                                      "limits": " ".join(["none"] * 500)})
+    message = str(raised.value)
+    assert "link_lengths must be > 0" in message and str(SNAKE_TEMPLATE) in message
+    assert "'link_lengths': '0.01 0.01" in message and "(500 tokens)" in message
+    assert len(message) < 1000
+
+
 def test_template_defaults_render_a_five_joint_snake() -> None:
     model = pin.buildModelFromXML(render_xacro(SNAKE_TEMPLATE, {}))
     assert model.name == "snake"

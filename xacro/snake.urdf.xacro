@@ -31,7 +31,10 @@
   Quirks of xacro 2.1.1 this file works around: the root element's own attributes are
   evaluated before any xacro:arg, so <robot name="$(arg name)"> fails without a mapping;
   xacro:attribute sets the name once the args exist.
-  xacro has no loops; the chain is built by the recursive macro "snake_link" over k = 1..N.
+  xacro has no loops; the chain is built by the recursive macro "snake_links", which splits
+  k = first..last in two halves down to single joints ("snake_link"): a recursion log2(N)
+  deep, where one macro calling itself for k + 1 nests N scopes (every property lookup walks
+  them: 11 s at 200 joints, 33 s at 300, and Python's recursion limit before 250).
   List comprehensions and lambdas do not work inside ${...} (xacro evaluates with a
   restricted symbol table), hence list(map(...)).
 -->
@@ -60,12 +63,12 @@
   <xacro:if value="${n_joints &lt; 1}">${xacro.fatal('joints must be >= 1, got', n_joints)}</xacro:if>
   <xacro:if value="${plane not in ['xz', '3d']}">${xacro.fatal('plane must be xz or 3d, got', plane)}</xacro:if>
   <xacro:if value="${len(lengths) != n_joints}">${xacro.fatal('link_lengths needs', n_joints, 'values, got', len(lengths))}</xacro:if>
-  <xacro:if value="${not min(lengths) > 0.0}">${xacro.fatal('link_lengths must be > 0, got', lengths)}</xacro:if>
+  <xacro:if value="${not min(lengths) > 0.0}">${xacro.fatal('link_lengths must be > 0, got', min(lengths), 'for joint', lengths.index(min(lengths)) + 1)}</xacro:if>
   <xacro:if value="${not radius >= 0.0}">${xacro.fatal('link_radius must be >= 0, got', radius)}</xacro:if>
   <xacro:if value="${len(limit_tokens) != n_joints}">${xacro.fatal('limits needs', n_joints, 'tokens (a number or none), got', len(limit_tokens))}</xacro:if>
   <xacro:if value="${len(rpy) != 3}">${xacro.fatal('base_rpy needs 3 values, got', len(rpy))}</xacro:if>
 
-  <!-- Joint k (1-based), link k, and then the rest of the chain; tip_joint and tip after link N. -->
+  <!-- Joint k (1-based) and link k; tip_joint and tip after link N. -->
   <xacro:macro name="snake_link" params="k">
     <xacro:property name="length" value="${lengths[k - 1]}"/>
     <xacro:property name="token" value="${limit_tokens[k - 1]}"/>
@@ -105,9 +108,6 @@
         </geometry>
       </collision>
     </link>
-    <xacro:if value="${k &lt; n_joints}">
-      <xacro:snake_link k="${k + 1}"/>
-    </xacro:if>
     <xacro:if value="${k == n_joints}">
       <joint name="tip_joint" type="fixed">
         <parent link="link_${k}"/>
@@ -118,6 +118,17 @@
     </xacro:if>
   </xacro:macro>
 
+  <!-- Joints first..last in order: the first half, then the second. -->
+  <xacro:macro name="snake_links" params="first last">
+    <xacro:if value="${first == last}">
+      <xacro:snake_link k="${first}"/>
+    </xacro:if>
+    <xacro:if value="${first &lt; last}">
+      <xacro:snake_links first="${first}" last="${(first + last) // 2}"/>
+      <xacro:snake_links first="${(first + last) // 2 + 1}" last="${last}"/>
+    </xacro:if>
+  </xacro:macro>
+
   <link name="base_link"/>
-  <xacro:snake_link k="1"/>
+  <xacro:snake_links first="1" last="${n_joints}"/>
 </robot>
