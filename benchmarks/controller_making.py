@@ -3,10 +3,11 @@
 For the latency benchmark's planar snakes (``step_latency.make_robot``) of N joints with
 its default scatter of O spheres, this makes ``--repeat`` controllers in turn per method
 and prints the median time to make one [s], how many Pinocchio ``Data`` objects the making
-created (``Model.createData`` calls: each holds tensors of nv³ entries, 0.36 s to make and
-266 MB resident at 200 joints), and the resident memory one live controller adds to the
-process [MB] (``/proc/self/statm``, Linux; measured on the first controller of each
-method, kept alive while it is read). The robot and its world are made before the clock
+created and how many its first ``--ticks`` control ticks then created (``Model.createData``
+calls: each holds tensors of nv³ entries, 0.36 s to make and 266 MB resident at 200
+joints), and the resident memory one live controller adds to the process [MB]
+(``/proc/self/statm``, Linux; measured on the first controller of each method, kept alive
+while it is read, before its ticks). The robot and its world are made before the clock
 starts; each method's kernels are loaded by a first controller that is not timed.
 
 Examples::
@@ -24,6 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
+import functools
 import gc
 import statistics
 import sys
@@ -45,9 +47,11 @@ def resident_mb() -> float:
         return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, Any]:
+def measure(joints: int, obstacles: int, method: str, repeat: int, ticks: int = 5
+            ) -> dict[str, Any]:
     """One configuration's figures: median seconds to make a controller, ``Data`` objects
-    made per controller, resident MB one controller adds."""
+    made per controller and by its first ``ticks`` ticks (step and integrate), resident MB
+    one controller adds."""
     bench = step_latency.make_robot(joints)
     kin = hk.Kinematics(bench.robot)
     kin.update(bench.q_nominal)
@@ -66,6 +70,14 @@ def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, 
     before = resident_mb()
     controller, data_made = pinocchio_data_made(make)
     added = resident_mb() - before
+
+    def run(live: hk.Controller) -> None:
+        q = bench.q_nominal.copy()
+        for k in range(ticks):
+            qdot, _ = live.step(q, k * step_latency.DT)
+            q = live.integrate(q, qdot)
+
+    tick_data_made = pinocchio_data_made(functools.partial(run, controller))[1]
     del controller
     times = []
     for _ in range(repeat):
@@ -76,7 +88,7 @@ def measure(joints: int, obstacles: int, method: str, repeat: int) -> dict[str, 
         del controller
     return {"joints": joints, "obstacles": obstacles, "method": method,
             "median_s": statistics.median(times), "data_made": data_made,
-            "resident_added_mb": added}
+            "tick_data_made": tick_data_made, "resident_added_mb": added}
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -86,21 +98,24 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--methods", nargs="+", default=["exact", "hqp"],
                         choices=step_latency.METHODS)
     parser.add_argument("--repeat", type=int, default=3, help="timed controllers (default 3)")
+    parser.add_argument("--ticks", type=int, default=5,
+                        help="ticks whose Data are counted after the making (default 5)")
     args = parser.parse_args(argv)
-    if args.repeat < 1 or min(args.joints) < 2 or args.obstacles < 1:
-        parser.error("--repeat and --obstacles must be >= 1, every --joints >= 2")
+    if args.repeat < 1 or min(args.joints) < 2 or args.obstacles < 1 or args.ticks < 0:
+        parser.error("--repeat and --obstacles must be >= 1, --ticks >= 0, every --joints >= 2")
     return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    print(f"{'joints':>6} {'obst':>5} {'method':>10} {'make [s]':>9} {'Data':>5} {'+RSS [MB]':>10}")
+    print(f"{'joints':>6} {'obst':>5} {'method':>10} {'make [s]':>9} {'Data':>5} "
+          f"{'in ticks':>9} {'+RSS [MB]':>10}")
     for joints in args.joints:
         for method in args.methods:
-            row = measure(joints, args.obstacles, method, args.repeat)
+            row = measure(joints, args.obstacles, method, args.repeat, args.ticks)
             print(f"{row['joints']:>6} {row['obstacles']:>5} {row['method']:>10} "
-                  f"{row['median_s']:>9.3f} {row['data_made']:>5} {row['resident_added_mb']:>10.0f}",
-                  flush=True)
+                  f"{row['median_s']:>9.3f} {row['data_made']:>5} {row['tick_data_made']:>9} "
+                  f"{row['resident_added_mb']:>10.0f}", flush=True)
     return 0
 
 

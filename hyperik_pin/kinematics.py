@@ -29,6 +29,23 @@ def skew_batch(v: FloatArray) -> FloatArray:
     return out
 
 
+#: The axis of each of Pinocchio's revolute joint models about a frame axis.
+_FRAME_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
+               "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+def revolute_axis(joint: Any) -> FloatArray:
+    """The axis (3,) of a Pinocchio revolute joint model in its own frame, as its motion
+    subspace has it (the angular part of ``S``): a frame axis, or an unaligned joint's
+    stored axis. ValueError for any other joint model."""
+    name = joint.shortname()
+    if name in _FRAME_AXES:
+        return np.array(_FRAME_AXES[name])
+    if name == "JointModelRevoluteUnaligned":
+        return np.array(joint.extract().axis, dtype=float)
+    raise ValueError(f"{name} is not a revolute joint about one axis")
+
+
 class SerialChainFK:
     r"""All joint placements of a serial chain of revolute joints in :math:`O(\log n)` numpy calls.
 
@@ -39,26 +56,18 @@ class SerialChainFK:
     formula for every joint at once. Checked against Pinocchio in the tests.
     """
 
-    def __init__(self, model: object, data: Any = None) -> None:
-        """``data``: a Pinocchio ``Data`` of ``model`` to read the joint axes with (left at
-        the neutral configuration); by default one of its own. A ``Data`` holds tensors of
-        nv³ entries (0.36 s to make at 200 joints, a peak of about 520 MB, with Pinocchio
-        4.1), so :class:`Kinematics` lends its own."""
-        import pinocchio as pin
-
-        m: pin.Model = model  # type: ignore[assignment]
-        n = m.njoints - 1
-        data = m.createData() if data is None else data
-        q0 = pin.neutral(m)
-        pin.computeJointJacobians(m, data, q0)
+    def __init__(self, model: object) -> None:
+        """Reads the joints' placements and axes from ``model`` itself: no Pinocchio
+        ``Data`` (one holds tensors of nv³ entries, 0.36 s to make at 200 joints and 4 GB
+        at 500, with Pinocchio 4.1)."""
+        m = model
+        n = m.njoints - 1  # type: ignore[attr-defined]
         self.placement = np.zeros((n, 4, 4))
         #: Each joint's axis in its own frame, shape (n, 3).
         self.axes = np.zeros((n, 3))
-        for j in range(1, m.njoints):
-            self.placement[j - 1] = m.jointPlacements[j].homogeneous
-            # local axis: the world angular Jacobian column, rotated back into the joint frame
-            jac = np.reshape(data.J, (6, m.nv))  # eigenpy returns (6,) when nv == 1
-            self.axes[j - 1] = data.oMi[j].rotation.T @ jac[3:, m.joints[j].idx_v]
+        for j in range(1, n + 1):
+            self.placement[j - 1] = m.jointPlacements[j].homogeneous  # type: ignore[attr-defined]
+            self.axes[j - 1] = revolute_axis(m.joints[j])  # type: ignore[attr-defined]
         self.skew = skew_batch(self.axes)
         self.skew2 = self.skew @ self.skew
         self.transforms = np.zeros((n, 4, 4))
@@ -80,8 +89,8 @@ class SerialChainFK:
         for j in range(1, m.njoints):  # type: ignore[attr-defined]
             joint = m.joints[j]  # type: ignore[attr-defined]
             name = joint.shortname()
-            revolute = "Revolute" in name or name in ("JointModelRX", "JointModelRY", "JointModelRZ")
-            if not (revolute and "Unbounded" not in name and joint.nv == 1
+            revolute = name in _FRAME_AXES or name == "JointModelRevoluteUnaligned"
+            if not (revolute and joint.nv == 1
                     and joint.idx_v == j - 1 and m.parents[j] == j - 1):  # type: ignore[attr-defined]
                 return False
         return m.njoints > 1  # type: ignore[attr-defined]
@@ -184,10 +193,10 @@ class Kinematics:
 
         self._pin = pin
         self.robot = robot
-        # one Pinocchio Data, lent to the chain's set-up below: a Data's size and making
-        # grow as nv³ (0.36 s and 266 MB resident each at 200 joints); this object used to make
-        # three, 1.2 s of a 200-joint controller's making
-        self._data = robot.model.createData()
+        # Pinocchio's Data, made when first needed (data): its size and making grow as nv³
+        # (0.36 s and 266 MB resident at 200 joints, about 4 GB at 500), and a planar
+        # chain's ticks never read it
+        self._data: Any = None
         self._data_stale = False  # a planar update leaves Pinocchio's data for when it is read
         segs = robot.segments
         self._seg_joints = [int(j) for j in segs.joint_ids]
@@ -198,13 +207,14 @@ class Kinematics:
         self._tip_rotation: FloatArray = np.eye(3)
         self._tip_jacobian: FloatArray | None = np.zeros((6, robot.nv))
         self.joint_jacobian: FloatArray = np.zeros((6, robot.nv))
-        # data.J: Pinocchio's joint Jacobians, one view of the same memory for good
-        self._joint_jacobian_view = np.reshape(self._data.J, (6, robot.nv))
+        # data.J: Pinocchio's joint Jacobians, one view of the same memory for good (made
+        # with the data)
+        self._joint_jacobian_view: FloatArray | None = None
         # the planar kernel's joint Jacobians (the same layout), written by every update
         self._planar_jacobian = np.zeros((6, robot.nv), order="F")
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
-        self._chain = (SerialChainFK(robot.model, self._data)
+        self._chain = (SerialChainFK(robot.model)
                        if SerialChainFK.applies_to(robot.model) else None)
         # segments_at's second Data (this object's state stays at self.q), for the models
         # that the chain's own forward kinematics do not cover
@@ -240,9 +250,10 @@ class Kinematics:
             self.joint_jacobian = self._planar_jacobian
             self._data_stale = self._rotation_stale = True
             return
-        data = self._data
+        data = self._made_data()
         self._pin.computeJointJacobians(self.robot.model, data, self.q)
         self._data_stale = False
+        assert self._joint_jacobian_view is not None  # made with the data
         self.joint_jacobian = self._joint_jacobian_view
         self.tip_position = self._read_tip()
         if self._planar is not None:
@@ -280,14 +291,25 @@ class Kinematics:
         self.update(q_next, copy=False)
         return q_next
 
+    def _made_data(self) -> Any:
+        """Pinocchio's ``Data``, made on the first call (its state: the last update that
+        ran Pinocchio's, else the neutral configuration's)."""
+        if self._data is None:
+            self._data = self.robot.model.createData()
+            self._joint_jacobian_view = np.reshape(self._data.J, (6, self.robot.nv))
+            self._data_stale = True  # nothing computed in it yet
+        return self._data
+
     @property
     def data(self) -> Any:
-        """Pinocchio's ``Data`` at :attr:`q`: joint placements and Jacobians (formed when
-        read after an update that did not need them, the planar chains')."""
+        """Pinocchio's ``Data`` at :attr:`q`: joint placements and Jacobians (made on the
+        first read, and formed when read after an update that did not need them, the
+        planar chains')."""
+        data = self._made_data()
         if self._data_stale:
             self._data_stale = False
-            self._pin.computeJointJacobians(self.robot.model, self._data, self.q)
-        return self._data
+            self._pin.computeJointJacobians(self.robot.model, data, self.q)
+        return data
 
     def _read_tip(self) -> FloatArray:
         """The tip's rotation from Pinocchio's placement of its frame (kept), and its
@@ -302,10 +324,30 @@ class Kinematics:
 
     @property
     def tip_rotation(self) -> FloatArray:
-        """Rotation of the tip frame in the world, (3, 3), at :attr:`q`."""
+        """Rotation of the tip frame in the world, (3, 3), at :attr:`q`. A planar chain's
+        (its updates leave it stale) is its closed form,
+        :math:`R_1 (I + \\sin\\theta_k K + (1 - \\cos\\theta_k) K^2) R_f` with
+        :math:`\\theta = \\mathrm{cumsum}(q)`, k the tip's joint and :math:`R_f` the
+        frame's placement in it: no Pinocchio ``Data``."""
         if self._rotation_stale:
-            self._read_tip()  # the position stays the planar kernel's
+            chain = self._chain
+            assert chain is not None and self._planar is not None  # only planar updates
+            k = self._planar.tip_joint
+            theta = np.cumsum(self.q[:k + 1])[k]  # as the kernel sums them
+            joint = chain.placement[0, :3, :3] @ chain._rotations(np.array([theta]))[0]
+            frame = self.robot.model.frames[self.robot.tip_frame_id]
+            self._tip_rotation = joint @ frame.placement.rotation
+            self._rotation_stale = False
         return self._tip_rotation
+
+    def segment_placements(self) -> FloatArray:
+        """World placement of each segment's joint frame at :attr:`q`, shape (L, 4, 4):
+        a serial chain's from its own forward kinematics (no Pinocchio ``Data``), any other
+        model's from Pinocchio's ``oMi``."""
+        if self._chain is not None:
+            return self._chain.update(self.q)[self._seg_index]
+        data = self.data
+        return np.array([data.oMi[j].homogeneous for j in self._seg_joints])
 
     def segments_at(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Link segments (starts, ends), shapes (L, 3), at ``q``, without changing this

@@ -203,7 +203,6 @@ class PoseSampler:
         self.kinematics = Kinematics(robot)
         self.distances = DistanceEngine(scenario.obstacles, segs.radius)
         self._influence = np.array([o.influence_distance for o in scenario.obstacles])
-        self._joints = [int(j) for j in segs.joint_ids]
         # Drawing frame of each link in its joint's frame, (L, 4, 4).
         self._local = np.array([_frame_along(a, b) for a, b in
                                 zip(segs.start_local, segs.end_local, strict=True)])
@@ -213,9 +212,7 @@ class PoseSampler:
         """The pose at ``q`` [rad], shape (nv,)."""
         kin = self.kinematics
         kin.update(np.asarray(q, dtype=float))
-        # oMi: placement of each joint frame in the world.
-        joints = np.array([kin.data.oMi[j].homogeneous for j in self._joints])  # (L, 4, 4)
-        links = joints @ self._local
+        links = kin.segment_placements() @ self._local  # (L, 4, 4)
         state = ObstacleState.from_pairs(self.distances.compute(kin.segment_start,
                                                                 kin.segment_end))
         active = state.clearance < self._influence

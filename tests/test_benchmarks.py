@@ -264,12 +264,13 @@ def test_latency_far_cost_compares_like_with_like(method: str,
 
 
 @pytest.mark.parametrize("method", ["exact", "hqp"])
-def test_making_a_controller_makes_one_pinocchio_data(method: str) -> None:
-    """``controller_making.py``'s count: a controller of a serial chain, with its world and
-    (``hqp``) its hand-over preload, creates one Pinocchio ``Data`` (each holds nv³
-    tensors); three before 276ffb0."""
-    row = _benchmark("controller_making").measure(6, 5, method, repeat=1)
-    assert row["data_made"] == 1
+def test_a_planar_controller_makes_no_pinocchio_data(method: str) -> None:
+    """``controller_making.py``'s counts: a controller of a planar chain, with its world
+    and (``hqp``) its hand-over preload, and its first ticks create no Pinocchio ``Data``
+    (each holds nv³ tensors: 4 GB at 500 joints); three at the making before 276ffb0, one
+    before the data was made when read."""
+    row = _benchmark("controller_making").measure(6, 5, method, repeat=1, ticks=5)
+    assert row["data_made"] == 0 and row["tick_data_made"] == 0
 
 
 def test_first_ticks_run_changes_its_near_pairs() -> None:

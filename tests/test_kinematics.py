@@ -363,19 +363,45 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
             fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
 
 
-def test_a_serial_chain_makes_one_pinocchio_data(make_random_snake, random_q) -> None:
-    """A ``Data`` holds tensors of nv³ entries (0.36 s to make at 200 joints): a serial
-    chain's kinematics make one, lent to the chain's set-up; only a model the chain does
-    not cover makes a second, for :meth:`Kinematics.segments_at`, which then keeps the
-    object's state as it was."""
+def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q) -> None:
+    """A ``Data`` holds tensors of nv³ entries (0.36 s and 266 MB at 200 joints, 4 GB at
+    500): a planar chain's kinematics never make one for what a tick reads (update,
+    advance, the tip's rotation, the segments' placements, segments_at); reading
+    :attr:`Kinematics.data` makes one, once, at the current q. A chain that is not planar
+    makes one at its first update; a model the chain does not cover makes a second, for
+    :meth:`Kinematics.segments_at`, which then keeps the object's state as it was."""
     rng = np.random.default_rng(9)
+    flat = make_random_snake(rng, "xz", 5)
+    kin, made = pinocchio_data_made(lambda: Kinematics(flat))
+    assert made == 0 and isinstance(kin, Kinematics)
+    data = flat.model.createData()
+
+    def ticks() -> None:
+        for _ in range(3):
+            q = random_q(rng, flat)
+            kin.update(q)
+            kin.advance(q, rng.normal(size=flat.nv), 0.01, flat.lower, flat.upper)
+            pin.framesForwardKinematics(flat.model, data, kin.q)
+            np.testing.assert_allclose(kin.tip_rotation, data.oMf[flat.tip_frame_id].rotation,
+                                       rtol=0, atol=1e-14)
+            placements = kin.segment_placements()
+            expected = [data.oMi[int(j)].homogeneous for j in flat.segments.joint_ids]
+            np.testing.assert_allclose(placements, expected, rtol=0, atol=1e-14)
+            kin.segments_at(random_q(rng, flat))
+
+    assert pinocchio_data_made(ticks)[1] == 0
+    assert pinocchio_data_made(lambda: kin.data)[1] == 1
+    np.testing.assert_allclose(kin.data.oMi[flat.nv].homogeneous, data.oMi[flat.nv].homogeneous,
+                               rtol=0, atol=1e-14)  # at kin.q
+    assert pinocchio_data_made(lambda: (kin.update(random_q(rng, flat)), kin.data))[1] == 0
     robot = make_random_snake(rng, "3d", 4)
     assert SerialChainFK.applies_to(robot.model)
-    assert pinocchio_data_made(lambda: Kinematics(robot))[1] == 1
-    assert Kinematics(robot)._probe_data is None
+    spatial, made = pinocchio_data_made(lambda: Kinematics(robot))
+    assert made == 0 and isinstance(spatial, Kinematics) and spatial._probe_data is None
+    assert pinocchio_data_made(lambda: spatial.update(random_q(rng, robot)))[1] == 1
     arm = RobotModel.from_example_robot_data("panda", "panda_hand")
     assert not SerialChainFK.applies_to(arm.model)
-    assert pinocchio_data_made(lambda: Kinematics(arm))[1] == 2
+    assert pinocchio_data_made(lambda: Kinematics(arm))[1] == 1  # the probe
     kin = Kinematics(arm)
     q0, q1 = random_q(rng, arm), random_q(rng, arm)
     kin.update(q0)
