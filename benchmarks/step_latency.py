@@ -1,7 +1,8 @@
 r"""Latency of one full control tick, ours against pink's ``solve_ik`` on the same robot.
 
 For planar snakes of N joints (total length 6 m, links of 6/N m, joint 1 unlimited, the
-others within ±π/3) and O repulsive spheres scattered along the body of a curled nominal
+others within ±π/3; ``--plane 3d``: the template's spatial snakes, odd joints pitching and
+even ones yawing) and O repulsive spheres scattered along the body of a curled nominal
 posture, this times the whole tick of :class:`hyperik_pin.Controller`,
 
 .. math:: \text{tick} = \texttt{step}(q, t) + \texttt{integrate}(q, \dot q),
@@ -137,10 +138,12 @@ class BenchRobot:
 
 
 # ------------------------------------------------------------------------ set-up
-def make_robot(joints: int) -> BenchRobot:
-    """The planar snake of ``joints`` joints and its nominal posture (a half circle)."""
+def make_robot(joints: int, plane: str = "xz") -> BenchRobot:
+    """The snake of ``joints`` joints (``plane``: the template's ``xz``, planar, or ``3d``)
+    and its nominal posture (every joint at one angle: a half circle when planar)."""
     spec = hk.SnakeSpec.uniform(joints, TOTAL_LENGTH / joints, (None,) + (JOINT_LIMIT,) * (joints - 1),
-                                plane="xz", link_radius=LINK_RADIUS, name=f"bench_snake{joints}")
+                                plane=plane, link_radius=LINK_RADIUS,  # type: ignore[arg-type]
+                                name=f"bench_snake{joints}" + ("" if plane == "xz" else f"_{plane}"))
     urdf = hk.snake_urdf_path(spec)
     robot = hk.RobotModel.from_urdf(urdf)
     angle = CURL / joints
@@ -509,6 +512,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--rounds", type=int, default=10,
                         help="the configurations of one joint count (pink's included) run in turn, "
                              "in this many slices of their ticks (default 10)")
+    parser.add_argument("--plane", default="xz", choices=("xz", "3d"),
+                        help="the snakes' joints: all pitching (xz, default) or pitch and yaw (3d)")
     parser.add_argument("--pink-solver", default="daqp", choices=("daqp", "proxqp"))
     parser.add_argument("--qp-backend", help="backend of our hqp (default: ControllerSettings' default)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the obstacle placement")
@@ -553,7 +558,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[{done}/{total} {time.perf_counter() - clock:6.1f} s] {text}", file=sys.stderr, flush=True)
 
     for joints in args.joints:
-        bench = make_robot(joints)
+        bench = make_robot(joints, args.plane)
         kin = hk.Kinematics(bench.robot)
         kin.update(bench.q_nominal)
         target = circle_target(kin.tip_position.copy())

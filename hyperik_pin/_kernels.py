@@ -1580,6 +1580,106 @@ def planar_segments(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_ma
     return starts, ends
 
 
+@njit(cache=True)
+def chain_kinematics(q: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
+                     axes: np.ndarray, start_local: np.ndarray, end_local: np.ndarray,
+                     seg_index: np.ndarray, tip_local: np.ndarray, tip_rotation_local: np.ndarray,
+                     tip_joint: int, starts: np.ndarray, ends: np.ndarray, tip: np.ndarray,
+                     tip_rotation: np.ndarray, jacobian: np.ndarray) -> None:
+    r"""Link segments, a tip frame and the joint Jacobians of any serial chain of revolute
+    joints (:class:`hyperik_pin.kinematics.ChainKinematics`), into the caller's arrays.
+
+    Joint k's frame is :math:`{}^oM_k = {}^oM_{k-1} P_k \exp(\hat a_k q_k)`, as Pinocchio
+    places it: ``rotations`` (n, 3, 3) and ``translations`` (n, 3) are the placements
+    :math:`P_k` in the joint before (the world for the first), ``axes`` (n, 3) the unit
+    axes in the joints' own frames; the rotation is Rodrigues',
+    :math:`\cos q\,I + \sin q\,\hat a + (1 - \cos q)\,a a^T`.
+
+    Args:
+        start_local, end_local: Each segment's end points in its joint's frame (L, 3).
+        seg_index: Joint index (0-based) of each segment, shape (L,).
+        tip_local, tip_rotation_local, tip_joint: The tip frame's placement (3,), (3, 3)
+            in joint ``tip_joint`` (0-based; -1: none, the outputs of the tip unwritten).
+        starts, ends, tip, tip_rotation: The outputs, shapes (L, 3), (L, 3), (3,), (3, 3).
+        jacobian: The world-frame joint Jacobians [v at the world origin; omega] (6, n),
+            as Pinocchio's ``computeJointJacobians`` forms them: column k is
+            :math:`[p_k \times \omega_k; \omega_k]`, :math:`\omega_k = R_k a_k`. Not
+            written when it has no columns.
+    """
+    n = q.shape[0]
+    frames = np.empty((n, 3, 3))
+    origins = np.empty((n, 3))
+    previous = np.eye(3)
+    px = py = pz = 0.0
+    write_jacobian = jacobian.shape[1] == n
+    for k in range(n):
+        tx, ty, tz = translations[k, 0], translations[k, 1], translations[k, 2]
+        ox = px + previous[0, 0] * tx + previous[0, 1] * ty + previous[0, 2] * tz
+        oy = py + previous[1, 0] * tx + previous[1, 1] * ty + previous[1, 2] * tz
+        oz = pz + previous[2, 0] * tx + previous[2, 1] * ty + previous[2, 2] * tz
+        ax, ay, az = axes[k, 0], axes[k, 1], axes[k, 2]
+        c, s = math.cos(q[k]), math.sin(q[k])
+        v = 1.0 - c
+        # the joint's rotation exp(a^ q), row by row
+        e00, e01, e02 = c + v * ax * ax, v * ax * ay - s * az, v * ax * az + s * ay
+        e10, e11, e12 = v * ay * ax + s * az, c + v * ay * ay, v * ay * az - s * ax
+        e20, e21, e22 = v * az * ax - s * ay, v * az * ay + s * ax, c + v * az * az
+        for i in range(3):
+            # row i of previous @ P_k's rotation, then of it @ exp(a^ q)
+            m0 = (previous[i, 0] * rotations[k, 0, 0] + previous[i, 1] * rotations[k, 1, 0]
+                  + previous[i, 2] * rotations[k, 2, 0])
+            m1 = (previous[i, 0] * rotations[k, 0, 1] + previous[i, 1] * rotations[k, 1, 1]
+                  + previous[i, 2] * rotations[k, 2, 1])
+            m2 = (previous[i, 0] * rotations[k, 0, 2] + previous[i, 1] * rotations[k, 1, 2]
+                  + previous[i, 2] * rotations[k, 2, 2])
+            frames[k, i, 0] = m0 * e00 + m1 * e10 + m2 * e20
+            frames[k, i, 1] = m0 * e01 + m1 * e11 + m2 * e21
+            frames[k, i, 2] = m0 * e02 + m1 * e12 + m2 * e22
+            if write_jacobian:  # omega = M a (exp(a^ q) a = a)
+                jacobian[3 + i, k] = m0 * ax + m1 * ay + m2 * az
+        origins[k, 0], origins[k, 1], origins[k, 2] = ox, oy, oz
+        if write_jacobian:
+            wx, wy, wz = jacobian[3, k], jacobian[4, k], jacobian[5, k]
+            jacobian[0, k] = oy * wz - oz * wy
+            jacobian[1, k] = oz * wx - ox * wz
+            jacobian[2, k] = ox * wy - oy * wx
+        previous = frames[k]
+        px, py, pz = ox, oy, oz
+    for j in range(seg_index.shape[0]):
+        k = seg_index[j]
+        for i in range(3):
+            starts[j, i] = origins[k, i] + (frames[k, i, 0] * start_local[j, 0]
+                                            + frames[k, i, 1] * start_local[j, 1]
+                                            + frames[k, i, 2] * start_local[j, 2])
+            ends[j, i] = origins[k, i] + (frames[k, i, 0] * end_local[j, 0]
+                                          + frames[k, i, 1] * end_local[j, 1]
+                                          + frames[k, i, 2] * end_local[j, 2])
+    if tip_joint >= 0:
+        k = tip_joint
+        for i in range(3):
+            tip[i] = origins[k, i] + (frames[k, i, 0] * tip_local[0] + frames[k, i, 1] * tip_local[1]
+                                      + frames[k, i, 2] * tip_local[2])
+            for c2 in range(3):
+                tip_rotation[i, c2] = (frames[k, i, 0] * tip_rotation_local[0, c2]
+                                       + frames[k, i, 1] * tip_rotation_local[1, c2]
+                                       + frames[k, i, 2] * tip_rotation_local[2, c2])
+
+
+@njit(cache=True)
+def chain_step(q: np.ndarray, qdot: np.ndarray, dt: float, lower: np.ndarray,
+               upper: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
+               axes: np.ndarray, start_local: np.ndarray, end_local: np.ndarray,
+               seg_index: np.ndarray, tip_local: np.ndarray, tip_rotation_local: np.ndarray,
+               tip_joint: int, q_next: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+               tip: np.ndarray, tip_rotation: np.ndarray, jacobian: np.ndarray) -> None:
+    """:func:`euler_step` of ``q`` into ``q_next`` (n,), then :func:`chain_kinematics` at
+    it, in one call (``Kinematics.advance``)."""
+    _euler_into(q, qdot, dt, lower, upper, q_next)
+    chain_kinematics(q_next, rotations, translations, axes, start_local, end_local, seg_index,
+                     tip_local, tip_rotation_local, tip_joint, starts, ends, tip, tip_rotation,
+                     jacobian)
+
+
 # ------------------------------------------------------------------ joint limits
 @njit(cache=True)
 def _cap(q: float, limit: float, dt: float, toward: float) -> float:

@@ -2,9 +2,11 @@
 
 Pinocchio's ``computeJointJacobians`` runs forward kinematics and fills the world-frame
 joint Jacobians in one call; everything else (tip Jacobian, link segments, the
-Jacobian of any point on any link) is derived from it without recomputing. A planar
-serial chain gets its segments, tip and joint Jacobians from one compiled loop instead,
-and Pinocchio's data is formed only when read.
+Jacobian of any point on any link) is derived from it without recomputing. A serial
+chain of revolute joints gets its segments, tip frame and joint Jacobians from one
+compiled loop instead (:class:`PlanarSegments` for a planar chain, :class:`ChainKinematics`
+for any other), the same as Pinocchio's to rounding (tested), and Pinocchio's ``Data`` is
+made and formed only when read: its tensors grow as nv³ (4 GB at 500 joints).
 """
 
 from __future__ import annotations
@@ -13,7 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from ._kernels import euler_step, planar_kinematics, planar_segments, planar_step, tip_jacobian
+from ._kernels import (
+    chain_kinematics,
+    chain_step,
+    euler_step,
+    planar_kinematics,
+    planar_segments,
+    planar_step,
+    tip_jacobian,
+)
 from ._kernels import reduced_jacobians as _reduced_jacobians
 from ._records import ArrayBlocks
 from .model import RobotModel
@@ -180,6 +190,62 @@ class PlanarSegments:
         return q_next, starts, ends, tip
 
 
+class ChainKinematics:
+    """Link segments, the tip frame and the joint Jacobians of any serial chain of revolute
+    joints (:class:`SerialChainFK`'s) in one compiled loop over the joints
+    (:func:`hyperik_pin._kernels.chain_kinematics`): the chains that are not planar
+    (:class:`PlanarSegments` takes those). No Pinocchio ``Data``."""
+
+    def __init__(self, chain: SerialChainFK, seg_index: np.ndarray, start_local: FloatArray,
+                 end_local: FloatArray, tip_joint: int, tip_placement: FloatArray) -> None:
+        """``tip_placement``: the tip frame's (4, 4) in joint ``tip_joint`` (0-based)."""
+        self.rotations = np.ascontiguousarray(chain.placement[:, :3, :3])
+        self.translations = np.ascontiguousarray(chain.placement[:, :3, 3])
+        self.axes = np.ascontiguousarray(chain.axes)
+        self.start_local = np.ascontiguousarray(start_local, dtype=float)
+        self.end_local = np.ascontiguousarray(end_local, dtype=float)
+        self.seg_index = np.ascontiguousarray(seg_index, dtype=np.int64)
+        self.tip_joint = int(tip_joint)
+        self.tip_local = np.ascontiguousarray(tip_placement[:3, 3], dtype=float)
+        self.tip_rotation_local = np.ascontiguousarray(tip_placement[:3, :3], dtype=float)
+        n_seg = self.seg_index.shape[0]
+        self._outputs = ArrayBlocks((((n_seg, 3), np.float64), ((n_seg, 3), np.float64),
+                                     ((3,), np.float64), ((3, 3), np.float64)))
+        self._step_outputs = ArrayBlocks((((self.axes.shape[0],), np.float64),
+                                          *self._outputs.shapes))
+
+    def _fixed(self) -> tuple[FloatArray, ...]:
+        return (self.rotations, self.translations, self.axes, self.start_local, self.end_local,
+                self.seg_index, self.tip_local, self.tip_rotation_local)
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
+        starts, ends, tip, rotation = self._outputs.take()
+        chain_kinematics(q, *self._fixed(), -1, starts, ends, tip, rotation,
+                         np.zeros((0, 6)).T)  # no columns, in the layout of the tick's
+        return starts, ends
+
+    def with_tip(self, q: FloatArray, jacobian: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(starts, ends, tip position (3,), tip rotation (3, 3)) at ``q``, and the
+        world-frame joint Jacobians into ``jacobian`` (6, n), in one compiled call."""
+        starts, ends, tip, rotation = self._outputs.take()
+        chain_kinematics(q, *self._fixed(), self.tip_joint, starts, ends, tip, rotation,
+                         jacobian)
+        return starts, ends, tip, rotation
+
+    def step_with_tip(self, q: FloatArray, qdot: FloatArray, dt: float, lower: FloatArray,
+                      upper: FloatArray, jacobian: FloatArray
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(q_next, starts, ends, tip position, tip rotation) of :meth:`with_tip` at the
+        Euler step ``q_next = euler_step(q, qdot, dt, lower, upper)``, in one compiled
+        call."""
+        q_next, starts, ends, tip, rotation = self._step_outputs.take()
+        chain_step(q, qdot, dt, lower, upper, *self._fixed(), self.tip_joint, q_next, starts,
+                   ends, tip, rotation, jacobian)
+        return q_next, starts, ends, tip, rotation
+
+
 class Kinematics:
     """Kinematic quantities at one configuration.
 
@@ -221,14 +287,19 @@ class Kinematics:
         self._probe_data = robot.model.createData() if self._chain is None else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
         self._planar = None
+        self._spatial = None
+        # the tip rides on its joint: its position comes with the segments when that joint
+        # is one of the chain's (in a serial chain, joint id k is joint k - 1)
+        frame = robot.model.frames[robot.tip_frame_id]
+        tip_joint = int(frame.parentJoint) - 1
         if self._chain is not None and self._chain.planar:
-            # the tip rides on its joint: its position comes with the segments when that
-            # joint is one of the chain's (in a serial chain, joint id k is joint k - 1)
-            frame = robot.model.frames[robot.tip_frame_id]
-            tip_joint = int(frame.parentJoint) - 1
             self._planar = PlanarSegments(self._chain, self._seg_index, segs.start_local,
                                           segs.end_local, tip_joint,
                                           frame.placement.translation)
+        elif self._chain is not None and tip_joint >= 0:
+            self._spatial = ChainKinematics(self._chain, self._seg_index, segs.start_local,
+                                            segs.end_local, tip_joint,
+                                            frame.placement.homogeneous)
         self._rotation_stale = False
         #: The joints that move the tip, shape (nv,) (the compiled tick forms the tip's
         #: Jacobian rows from :attr:`joint_jacobian` with it).
@@ -249,6 +320,12 @@ class Kinematics:
                 self.q, self._planar_jacobian)
             self.joint_jacobian = self._planar_jacobian
             self._data_stale = self._rotation_stale = True
+            return
+        if self._spatial is not None:  # Pinocchio's data only when read (data)
+            (self.segment_start, self.segment_end, self.tip_position,
+             self._tip_rotation) = self._spatial.with_tip(self.q, self._planar_jacobian)
+            self.joint_jacobian = self._planar_jacobian
+            self._data_stale, self._rotation_stale = True, False
             return
         data = self._made_data()
         self._pin.computeJointJacobians(self.robot.model, data, self.q)
@@ -286,6 +363,14 @@ class Kinematics:
                                                              self._planar_jacobian)
             self.joint_jacobian = self._planar_jacobian
             self._data_stale = self._rotation_stale = True
+            return self.q
+        if self._spatial is not None:
+            self._tip_jacobian = None
+            (self.q, self.segment_start, self.segment_end, self.tip_position,
+             self._tip_rotation) = self._spatial.step_with_tip(q, qdot, dt, lower, upper,
+                                                               self._planar_jacobian)
+            self.joint_jacobian = self._planar_jacobian
+            self._data_stale, self._rotation_stale = True, False
             return self.q
         q_next = euler_step(q, qdot, dt, lower, upper)
         self.update(q_next, copy=False)
@@ -357,6 +442,8 @@ class Kinematics:
             raise ValueError(f"q must have shape ({self.robot.nv},), got {q.shape}")
         if self._planar is not None:
             return self._planar(q)
+        if self._spatial is not None:
+            return self._spatial(q)
         if self._chain is not None:
             placements = self._chain.update(q)[self._seg_index]
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]

@@ -172,21 +172,26 @@ def test_latency_worlds_with_fixed_near_count_are_nested() -> None:
 
 
 @pytest.mark.parametrize("near", [2, None])
+@pytest.mark.parametrize("plane", [None, "3d"])
 def test_latency_main_places_the_worlds_with_the_near_option(
-        near: int | None, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+        near: int | None, plane: str | None, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
     """``main`` hands ``--near`` to the placement and its seed: with ``--near 2`` the runners
     of 5 and 20 obstacles get nested worlds (the first 5 spheres of the larger one),
-    without it worlds of their own. The runners are stand-ins that record their world (pink
-    is not needed)."""
+    without it worlds of their own; and ``--plane`` to the snakes (3d: the second joint
+    yaws, about z; else every joint pitches about -y). The runners are stand-ins that
+    record their world and robot (pink is not needed)."""
     step_latency = _step_latency()
     runner_class: Any = step_latency.Runner
     worlds: dict[int, tuple[hk.Obstacle, ...]] = {}
+    second_joints: list[str] = []
 
     class Ours(runner_class):
         def __init__(self, bench: Any, obstacles: tuple[hk.Obstacle, ...], method: str,
                      target: Any, qp_backend: str | None = None) -> None:
             super().__init__()
             worlds[len(obstacles)] = obstacles
+            second_joints.append(bench.robot.model.joints[2].shortname())
 
         def tick(self) -> tuple[float, float, float]:
             return 1e-6, 0.0, 1.0
@@ -202,7 +207,9 @@ def test_latency_main_places_the_worlds_with_the_near_option(
     monkeypatch.setattr(step_latency, "PinkRunner", Pink)
     argv = ["--joints", "12", "--obstacles", "5", "20", "--methods", "exact", "--ticks", "2",
             "--warmup", "0", "--rounds", "1"] + ([] if near is None else ["--near", str(near)])
+    argv += [] if plane is None else ["--plane", plane]
     assert step_latency.main(argv) == 0
+    assert second_joints == ["JointModelRZ" if plane == "3d" else "JointModelRevoluteUnaligned"] * 2
     assert "ours/pink" in capsys.readouterr().out
     small, large = worlds[5], worlds[20]
     nested = all(np.array_equal(a.center, b.center) and a.radius == b.radius

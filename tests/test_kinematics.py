@@ -363,45 +363,51 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
             fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
 
 
-def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q) -> None:
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q, plane: str) -> None:
     """A ``Data`` holds tensors of nv³ entries (0.36 s and 266 MB at 200 joints, 4 GB at
-    500): a planar chain's kinematics never make one for what a tick reads (update,
-    advance, the tip's rotation, the segments' placements, segments_at); reading
-    :attr:`Kinematics.data` makes one, once, at the current q. A chain that is not planar
-    makes one at its first update; a model the chain does not cover makes a second, for
-    :meth:`Kinematics.segments_at`, which then keeps the object's state as it was."""
+    500): a serial chain's kinematics, planar or not, never make one for what a tick reads
+    (update, advance, the joint Jacobians, the tip's position and rotation, the segments'
+    placements, segments_at), and those agree with Pinocchio's; reading
+    :attr:`Kinematics.data` makes one, once, at the current q. A model the chain does not
+    cover makes one for the ticks and a second for :meth:`Kinematics.segments_at`, which
+    then keeps the object's state as it was."""
     rng = np.random.default_rng(9)
-    flat = make_random_snake(rng, "xz", 5)
-    kin, made = pinocchio_data_made(lambda: Kinematics(flat))
-    assert made == 0 and isinstance(kin, Kinematics)
-    data = flat.model.createData()
+    robot = make_random_snake(rng, plane, 5)
+    assert SerialChainFK.applies_to(robot.model)
+    kin, made = pinocchio_data_made(lambda: Kinematics(robot))
+    assert made == 0 and isinstance(kin, Kinematics) and kin._probe_data is None
+    data = robot.model.createData()
+    tip = robot.tip_frame_id
 
     def ticks() -> None:
         for _ in range(3):
-            q = random_q(rng, flat)
+            q = random_q(rng, robot)
             kin.update(q)
-            kin.advance(q, rng.normal(size=flat.nv), 0.01, flat.lower, flat.upper)
-            pin.framesForwardKinematics(flat.model, data, kin.q)
-            np.testing.assert_allclose(kin.tip_rotation, data.oMf[flat.tip_frame_id].rotation,
-                                       rtol=0, atol=1e-14)
+            kin.advance(q, rng.normal(size=robot.nv), 0.01, robot.lower, robot.upper)
+            pin.computeJointJacobians(robot.model, data, kin.q)
+            pin.updateFramePlacements(robot.model, data)
+            np.testing.assert_allclose(kin.joint_jacobian, np.reshape(data.J, (6, robot.nv)),
+                                       rtol=0, atol=1e-13)
+            np.testing.assert_allclose(kin.tip_position, data.oMf[tip].translation, rtol=0,
+                                       atol=1e-14)
+            np.testing.assert_allclose(kin.tip_rotation, data.oMf[tip].rotation, rtol=0,
+                                       atol=1e-14)
             placements = kin.segment_placements()
-            expected = [data.oMi[int(j)].homogeneous for j in flat.segments.joint_ids]
+            expected = [data.oMi[int(j)].homogeneous for j in robot.segments.joint_ids]
             np.testing.assert_allclose(placements, expected, rtol=0, atol=1e-14)
-            kin.segments_at(random_q(rng, flat))
+            kin.segments_at(random_q(rng, robot))
 
     assert pinocchio_data_made(ticks)[1] == 0
     assert pinocchio_data_made(lambda: kin.data)[1] == 1
-    np.testing.assert_allclose(kin.data.oMi[flat.nv].homogeneous, data.oMi[flat.nv].homogeneous,
-                               rtol=0, atol=1e-14)  # at kin.q
-    assert pinocchio_data_made(lambda: (kin.update(random_q(rng, flat)), kin.data))[1] == 0
-    robot = make_random_snake(rng, "3d", 4)
-    assert SerialChainFK.applies_to(robot.model)
-    spatial, made = pinocchio_data_made(lambda: Kinematics(robot))
-    assert made == 0 and isinstance(spatial, Kinematics) and spatial._probe_data is None
-    assert pinocchio_data_made(lambda: spatial.update(random_q(rng, robot)))[1] == 1
+    np.testing.assert_allclose(kin.data.oMi[robot.nv].homogeneous,
+                               data.oMi[robot.nv].homogeneous, rtol=0, atol=1e-14)  # at kin.q
+    assert pinocchio_data_made(lambda: (kin.update(random_q(rng, robot)), kin.data))[1] == 0
     arm = RobotModel.from_example_robot_data("panda", "panda_hand")
     assert not SerialChainFK.applies_to(arm.model)
-    assert pinocchio_data_made(lambda: Kinematics(arm))[1] == 1  # the probe
+    panda, made = pinocchio_data_made(lambda: Kinematics(arm))
+    assert made == 1 and isinstance(panda, Kinematics)  # the probe
+    assert pinocchio_data_made(lambda: panda.update(random_q(rng, arm)))[1] == 1
     kin = Kinematics(arm)
     q0, q1 = random_q(rng, arm), random_q(rng, arm)
     kin.update(q0)
@@ -413,3 +419,30 @@ def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q) ->
     kin.update(q1)
     np.testing.assert_allclose(np.hstack(probed), np.hstack([kin.segment_start,
                                                              kin.segment_end]), atol=1e-15)
+
+
+def test_a_serial_arm_of_example_robot_data_takes_the_chain_and_matches_pinocchio(
+        random_q) -> None:
+    """UR5 (frame-aligned axes, rotated joint placements, a tool frame off its last joint)
+    is a serial chain that is not planar: its ticks take the compiled chain, without a
+    Pinocchio ``Data``, and give Pinocchio's joint Jacobians, tip position and rotation."""
+    arm = RobotModel.from_example_robot_data("ur5", "tool0")
+    kin = Kinematics(arm)
+    assert kin._spatial is not None and kin._planar is None
+    data = arm.model.createData()
+    rng = np.random.default_rng(11)
+
+    def ticks() -> None:
+        for _ in range(5):
+            q = random_q(rng, arm)
+            kin.update(q)
+            pin.computeJointJacobians(arm.model, data, q)
+            pin.updateFramePlacements(arm.model, data)
+            np.testing.assert_allclose(kin.joint_jacobian, data.J, rtol=0, atol=1e-14)
+            placement = data.oMf[arm.tip_frame_id]
+            np.testing.assert_allclose(kin.tip_position, placement.translation, rtol=0,
+                                       atol=1e-14)
+            np.testing.assert_allclose(kin.tip_rotation, placement.rotation, rtol=0,
+                                       atol=1e-14)
+
+    assert pinocchio_data_made(ticks)[1] == 0
