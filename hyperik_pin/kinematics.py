@@ -214,14 +214,12 @@ class ChainKinematics:
         self._step_outputs = ArrayBlocks((((self.axes.shape[0],), np.float64),
                                           *self._outputs.shapes))
 
-    def _fixed(self) -> tuple[FloatArray, ...]:
-        return (self.rotations, self.translations, self.axes, self.start_local, self.end_local,
-                self.seg_index, self.tip_local, self.tip_rotation_local)
-
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
         starts, ends, tip, rotation = self._outputs.take()
-        chain_kinematics(q, *self._fixed(), -1, starts, ends, tip, rotation,
+        chain_kinematics(q, self.rotations, self.translations, self.axes, self.start_local,
+                         self.end_local, self.seg_index, self.tip_local,
+                         self.tip_rotation_local, -1, starts, ends, tip, rotation,
                          np.zeros((0, 6)).T)  # no columns, in the layout of the tick's
         return starts, ends
 
@@ -230,7 +228,9 @@ class ChainKinematics:
         """(starts, ends, tip position (3,), tip rotation (3, 3)) at ``q``, and the
         world-frame joint Jacobians into ``jacobian`` (6, n), in one compiled call."""
         starts, ends, tip, rotation = self._outputs.take()
-        chain_kinematics(q, *self._fixed(), self.tip_joint, starts, ends, tip, rotation,
+        chain_kinematics(q, self.rotations, self.translations, self.axes, self.start_local,
+                         self.end_local, self.seg_index, self.tip_local,
+                         self.tip_rotation_local, self.tip_joint, starts, ends, tip, rotation,
                          jacobian)
         return starts, ends, tip, rotation
 
@@ -241,8 +241,10 @@ class ChainKinematics:
         Euler step ``q_next = euler_step(q, qdot, dt, lower, upper)``, in one compiled
         call."""
         q_next, starts, ends, tip, rotation = self._step_outputs.take()
-        chain_step(q, qdot, dt, lower, upper, *self._fixed(), self.tip_joint, q_next, starts,
-                   ends, tip, rotation, jacobian)
+        chain_step(q, qdot, dt, lower, upper, self.rotations, self.translations, self.axes,
+                   self.start_local, self.end_local, self.seg_index, self.tip_local,
+                   self.tip_rotation_local, self.tip_joint, q_next, starts, ends, tip, rotation,
+                   jacobian)
         return q_next, starts, ends, tip, rotation
 
 
