@@ -1534,6 +1534,10 @@ def planar_kinematics(q: np.ndarray, base: np.ndarray, steps: np.ndarray, start_
     n_seg = seg_index.shape[0]
     for j in range(n_seg):
         k = seg_index[j]
+        if k < 0:  # fixed to the world (Pinocchio's joint 0): its maps' first vectors
+            for i in range(3):
+                starts[j, i], ends[j, i] = start_maps[0, j, i], end_maps[0, j, i]
+            continue
         s, v = sin[k], vers[k]
         for i in range(3):
             starts[j, i] = origins[k, i] + (start_maps[0, j, i] + s * start_maps[1, j, i]
@@ -1597,7 +1601,8 @@ def chain_kinematics(q: np.ndarray, rotations: np.ndarray, translations: np.ndar
 
     Args:
         start_local, end_local: Each segment's end points in its joint's frame (L, 3).
-        seg_index: Joint index (0-based) of each segment, shape (L,).
+        seg_index: Joint index (0-based) of each segment, shape (L,); -1: fixed to the
+            world, its end points already in it.
         tip_local, tip_rotation_local, tip_joint: The tip frame's placement (3,), (3, 3)
             in joint ``tip_joint`` (0-based; -1: none, the outputs of the tip unwritten).
         starts, ends, tip, tip_rotation: The outputs, shapes (L, 3), (L, 3), (3,), (3, 3).
@@ -1647,6 +1652,10 @@ def chain_kinematics(q: np.ndarray, rotations: np.ndarray, translations: np.ndar
         px, py, pz = ox, oy, oz
     for j in range(seg_index.shape[0]):
         k = seg_index[j]
+        if k < 0:  # fixed to the world (Pinocchio's joint 0)
+            for i in range(3):
+                starts[j, i], ends[j, i] = start_local[j, i], end_local[j, i]
+            continue
         for i in range(3):
             starts[j, i] = origins[k, i] + (frames[k, i, 0] * start_local[j, 0]
                                             + frames[k, i, 1] * start_local[j, 1]
@@ -1663,6 +1672,22 @@ def chain_kinematics(q: np.ndarray, rotations: np.ndarray, translations: np.ndar
                 tip_rotation[i, c2] = (frames[k, i, 0] * tip_rotation_local[0, c2]
                                        + frames[k, i, 1] * tip_rotation_local[1, c2]
                                        + frames[k, i, 2] * tip_rotation_local[2, c2])
+
+
+@njit(cache=True)
+def chain_segments(q: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
+                   axes: np.ndarray, start_local: np.ndarray, end_local: np.ndarray,
+                   seg_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`chain_kinematics` without the tip and the Jacobians: (starts, ends), shapes
+    (L, 3) [m]. (A call from Python with a (6, 0) Jacobian would type it C-contiguous, the
+    tick's is Fortran-ordered: a second compiled version.)"""
+    n_seg = seg_index.shape[0]
+    starts = np.empty((n_seg, 3))
+    ends = np.empty((n_seg, 3))
+    chain_kinematics(q, rotations, translations, axes, start_local, end_local, seg_index,
+                     np.zeros(3), np.eye(3), -1, starts, ends, np.zeros(3), np.eye(3),
+                     np.zeros((0, 6)).T)
+    return starts, ends
 
 
 @njit(cache=True)

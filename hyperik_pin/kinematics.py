@@ -17,6 +17,7 @@ import numpy as np
 
 from ._kernels import (
     chain_kinematics,
+    chain_segments,
     chain_step,
     euler_step,
     planar_kinematics,
@@ -153,6 +154,10 @@ class PlanarSegments:
         self.starts = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, start_local))
         self.ends = np.ascontiguousarray(np.einsum("bij,lj->bli", maps, end_local))
         self.seg_index = np.ascontiguousarray(seg_index, dtype=np.int64)
+        fixed = self.seg_index < 0  # on Pinocchio's joint 0: the end points in the world
+        for vectors, local in ((self.starts, start_local), (self.ends, end_local)):
+            vectors[:, fixed] = 0.0
+            vectors[0, fixed] = np.asarray(local, dtype=float)[fixed]
         #: The tip: its joint (0-based, -1: none) and its point's three vectors (3, 3).
         self.tip_joint = int(tip_joint)
         self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
@@ -216,12 +221,8 @@ class ChainKinematics:
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
-        starts, ends, tip, rotation = self._outputs.take()
-        chain_kinematics(q, self.rotations, self.translations, self.axes, self.start_local,
-                         self.end_local, self.seg_index, self.tip_local,
-                         self.tip_rotation_local, -1, starts, ends, tip, rotation,
-                         np.zeros((0, 6)).T)  # no columns, in the layout of the tick's
-        return starts, ends
+        return chain_segments(q, self.rotations, self.translations, self.axes,
+                              self.start_local, self.end_local, self.seg_index)
 
     def with_tip(self, q: FloatArray, jacobian: FloatArray
                  ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -339,7 +340,7 @@ class Kinematics:
             self.segment_start, self.segment_end = self._planar(self.q)
             return
         if self._chain is not None:
-            placements = self._chain.update(self.q)[self._seg_index]
+            placements = self._segment_frames(self._chain.update(self.q))
             self._rotations = placements[:, :3, :3]
             self._translations = placements[:, :3, 3]
         else:
@@ -379,8 +380,8 @@ class Kinematics:
         return q_next
 
     def _made_data(self) -> Any:
-        """Pinocchio's ``Data``, made on the first call (its state: the last update that
-        ran Pinocchio's, else the neutral configuration's)."""
+        """Pinocchio's ``Data``, made on the first call, and marked stale then (the
+        :attr:`data` property forms it at :attr:`q` when read)."""
         if self._data is None:
             self._data = self.robot.model.createData()
             self._joint_jacobian_view = np.reshape(self._data.J, (6, self.robot.nv))
@@ -427,12 +428,20 @@ class Kinematics:
             self._rotation_stale = False
         return self._tip_rotation
 
+    def _segment_frames(self, transforms: FloatArray) -> FloatArray:
+        """Each segment's joint frame (L, 4, 4) from the chain's joint frames (n, 4, 4): the
+        identity for a segment on Pinocchio's joint 0 (the world)."""
+        index = self._seg_index
+        frames = transforms[np.maximum(index, 0)]
+        frames[index < 0] = np.eye(4)
+        return frames
+
     def segment_placements(self) -> FloatArray:
         """World placement of each segment's joint frame at :attr:`q`, shape (L, 4, 4):
         a serial chain's from its own forward kinematics (no Pinocchio ``Data``), any other
         model's from Pinocchio's ``oMi``."""
         if self._chain is not None:
-            return self._chain.update(self.q)[self._seg_index]
+            return self._segment_frames(self._chain.update(self.q))
         data = self.data
         return np.array([data.oMi[j].homogeneous for j in self._seg_joints])
 
@@ -447,7 +456,7 @@ class Kinematics:
         if self._spatial is not None:
             return self._spatial(q)
         if self._chain is not None:
-            placements = self._chain.update(q)[self._seg_index]
+            placements = self._segment_frames(self._chain.update(q))
             rotations, translations = placements[:, :3, :3], placements[:, :3, 3]
         else:
             pin = self._pin

@@ -1387,11 +1387,14 @@ TICK_MODULES = ("hyperik_pin.controller", "hyperik_pin.kinematics", "hyperik_pin
                 "hyperik_pin.solvers.recursive", "hyperik_pin.tasks.joint_limits")
 
 
+@pytest.mark.parametrize("plane", ["xz", "3d"])
 @pytest.mark.parametrize("method", ["exact", "hqp"])
 def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
-        make_random_snake, random_q, monkeypatch: pytest.MonkeyPatch, method: str) -> None:
+        make_random_snake, random_q, monkeypatch: pytest.MonkeyPatch, method: str,
+        plane: str) -> None:
     """Every compiled function the tick calls from Python (controller, distances,
-    kinematics, solvers, tasks) gets the same argument types on every tick: in a world
+    kinematics, solvers, tasks) gets the same argument types on every tick, for a planar
+    snake and a spatial one (their kinematics are two kernels): in a world
     with no near pair and in worlds with many, with a plane (near pairs from the table's
     mask) and spheres only (the engine's list). numpy's ``nonzero`` of a 2-D mask returns
     strided views for two or more pairs and contiguous arrays for fewer; numba types the
@@ -1415,7 +1418,7 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
 
             monkeypatch.setattr(module, name, spy)
     rng = np.random.default_rng(96_000)
-    robot = make_random_snake(rng, "xz", joints=8)
+    robot = make_random_snake(rng, plane, joints=8)
     q0 = random_q(rng, robot, margin=0.05)
     kin = Kinematics(robot)
     kin.update(q0)
@@ -1455,6 +1458,7 @@ def test_each_compiled_call_sees_one_signature_whatever_the_near_pairs(
     assert min(pair_counts) == 0 and max(pair_counts) >= 2
     tick = "recursive_tick" if method == "exact" else "hqp_tick"
     assert tick in seen
+    assert ("planar_kinematics" if plane == "xz" else "chain_kinematics") in seen
     several = {name: len(types) for name, types in seen.items() if len(types) > 1}
     assert not several, f"compiled calls with more than one signature: {several}"
 

@@ -14,7 +14,7 @@ import hyperik_pin as hk
 from hyperik_pin import Kinematics, RobotModel
 from hyperik_pin.kinematics import SerialChainFK
 from hyperik_pin.testing import pinocchio_data_made
-from hyperik_pin.urdf import SnakeSpec
+from hyperik_pin.urdf import SnakeSpec, render_snake_urdf
 
 REPO = Path(__file__).resolve().parents[1]
 TORUS_CONFIG = REPO / "configs" / "torus13.yaml"
@@ -363,6 +363,17 @@ def test_advance_is_the_euler_step_then_update(make_random_snake, random_q, plan
             fused.advance(arrays["q"], arrays["qdot"], 0.01, robot.lower, robot.upper)
 
 
+def _pinocchio_segments(robot: RobotModel, data: object, q: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The segments (starts, ends) at ``q`` from Pinocchio's joint placements (``data``'s
+    state is moved to ``q``)."""
+    pin.forwardKinematics(robot.model, data, q)
+    segs = robot.segments
+    place = np.array([data.oMi[int(j)].homogeneous for j in segs.joint_ids])  # type: ignore[attr-defined]
+    return tuple(np.einsum("lij,lj->li", place[:, :3, :3], local) + place[:, :3, 3]
+                 for local in (segs.start_local, segs.end_local))  # type: ignore[return-value]
+
+
 @pytest.mark.parametrize("plane", ["xz", "3d"])
 def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q, plane: str) -> None:
     """A ``Data`` holds tensors of nv³ entries (0.36 s and 266 MB at 200 joints, 4 GB at
@@ -396,10 +407,18 @@ def test_pinocchio_data_is_made_only_when_needed(make_random_snake, random_q, pl
             placements = kin.segment_placements()
             expected = [data.oMi[int(j)].homogeneous for j in robot.segments.joint_ids]
             np.testing.assert_allclose(placements, expected, rtol=0, atol=1e-14)
-            kin.segments_at(random_q(rng, robot))
+            probe = random_q(rng, robot)  # segments_at: at its q, the state left at kin.q
+            state = kin.segment_start.copy(), kin.segment_end.copy(), kin.tip_position.copy()
+            got = kin.segments_at(probe)
+            np.testing.assert_allclose(np.hstack(got), np.hstack(_pinocchio_segments(
+                robot, data, probe)), rtol=0, atol=1e-14)
+            for now, then in zip((kin.segment_start, kin.segment_end, kin.tip_position), state,
+                                 strict=True):
+                np.testing.assert_array_equal(now, then)
 
     assert pinocchio_data_made(ticks)[1] == 0
     assert pinocchio_data_made(lambda: kin.data)[1] == 1
+    pin.forwardKinematics(robot.model, data, kin.q)
     np.testing.assert_allclose(kin.data.oMi[robot.nv].homogeneous,
                                data.oMi[robot.nv].homogeneous, rtol=0, atol=1e-14)  # at kin.q
     assert pinocchio_data_made(lambda: (kin.update(random_q(rng, robot)), kin.data))[1] == 0
@@ -446,3 +465,100 @@ def test_a_serial_arm_of_example_robot_data_takes_the_chain_and_matches_pinocchi
                                        atol=1e-14)
 
     assert pinocchio_data_made(ticks)[1] == 0
+
+
+def test_chain_kinematics_on_arbitrary_axes_and_placements() -> None:
+    """``ChainKinematics`` on hand-built chains that no template makes: every joint type
+    the chain takes (RX, RY, RZ, unaligned axes of random direction), random joint
+    placements, segments on random joints, the tip frame on an inner joint. Segments, tip
+    frame, joint Jacobians and :meth:`ChainKinematics.step_with_tip` against Pinocchio."""
+    from hyperik_pin._kernels import euler_step
+    from hyperik_pin.kinematics import ChainKinematics
+    from hyperik_pin.testing import random_rotation
+
+    rng = np.random.default_rng(12)
+    for n in (1, 2, 6, 25):
+        model = pin.Model()
+        parent = 0
+        for k in range(n):
+            kind = int(rng.integers(4)) if k else 0  # an RX joint in every chain
+            axis = rng.normal(size=3)
+            joint = ([pin.JointModelRX(), pin.JointModelRY(), pin.JointModelRZ()][kind]
+                     if kind < 3 else pin.JointModelRevoluteUnaligned(axis / np.linalg.norm(axis)))
+            placement = pin.SE3(random_rotation(rng), rng.normal(size=3) * 0.3)
+            parent = model.addJoint(parent, joint, placement, f"j{k}")
+        tip_joint = int(rng.integers(n))  # 0-based
+        tip = pin.SE3(random_rotation(rng), rng.normal(size=3) * 0.2)
+        model.addFrame(pin.Frame("tip", tip_joint + 1, tip, pin.FrameType.OP_FRAME))
+        assert SerialChainFK.applies_to(model)
+        seg_index = np.concatenate([[-1], rng.integers(n, size=2 * n)])  # one on the world
+        start_local, end_local = rng.normal(size=(2, seg_index.size, 3)) * 0.2
+        kin = ChainKinematics(SerialChainFK(model), seg_index, start_local, end_local,
+                              tip_joint, tip.homogeneous)
+        data = model.createData()
+        for _ in range(3):
+            q = rng.uniform(-np.pi, np.pi, n)
+            jacobian = np.zeros((6, n), order="F")
+            starts, ends, position, rotation = kin.with_tip(q, jacobian)
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            place = np.array([np.eye(4)] + [data.oMi[j].homogeneous for j in range(1, n + 1)])
+            frames = place[seg_index + 1]
+            for got, local in ((starts, start_local), (ends, end_local)):
+                want = np.einsum("lij,lj->li", frames[:, :3, :3], local) + frames[:, :3, 3]
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(np.hstack(kin(q)), np.hstack([starts, ends]), rtol=0,
+                                       atol=0)
+            frame = data.oMf[model.getFrameId("tip")]
+            np.testing.assert_allclose(position, frame.translation, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(rotation, frame.rotation, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(jacobian, np.reshape(data.J, (6, n)), rtol=0, atol=1e-13)
+            qdot = rng.normal(size=n)
+            low, high = np.full(n, -np.inf), np.full(n, np.inf)
+            stepped = np.zeros((6, n), order="F")
+            q_next, *moved = kin.step_with_tip(q, qdot, 0.01, low, high, stepped)
+            np.testing.assert_array_equal(q_next, euler_step(q, qdot, 0.01, low, high))
+            again = np.zeros((6, n), order="F")
+            for one, other in zip(moved, kin.with_tip(q_next, again), strict=True):
+                np.testing.assert_array_equal(one, other)
+            np.testing.assert_array_equal(stepped, again)
+
+
+@pytest.mark.parametrize("plane", ["xz", "3d"])
+def test_a_link_on_the_base_stays_where_the_base_is(tmp_path: Path, plane: str) -> None:
+    """A collision cylinder on the base link is a segment of Pinocchio's joint 0, fixed to
+    the world: every path (update, advance, segments_at, segment_placements, planar and
+    spatial) puts it where Pinocchio's ``oMi[0]`` does, not on the last joint (an index of
+    -1 read from the end)."""
+    import re
+
+    spec = SnakeSpec.uniform(4, 0.3, (None, 1.0, 1.0, 1.0), plane=plane,  # type: ignore[arg-type]
+                             name=f"based_{plane}")
+    text = render_snake_urdf(spec)
+    base = ('<link name="base_link">\n    <collision>\n      <origin xyz="0 0 -0.1" '
+            'rpy="0 0 0"/>\n      <geometry>\n        <cylinder radius="0.02" length="0.2"/>'
+            '\n      </geometry>\n    </collision>\n  </link>')
+    text, count = re.subn(r'<link name="base_link"\s*/>', base, text)
+    assert count == 1
+    path = tmp_path / "based.urdf"
+    path.write_text(text)
+    robot = RobotModel.from_urdf(path)
+    segs = robot.segments
+    assert 0 in segs.joint_ids and segs.count == 5
+    world = int(np.flatnonzero(segs.joint_ids == 0)[0])
+    kin = Kinematics(robot)
+    data = robot.model.createData()
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-1.0, 1.0, robot.nv)
+    for _ in range(2):
+        kin.update(q)
+        want = _pinocchio_segments(robot, data, q)
+        np.testing.assert_allclose(np.hstack([kin.segment_start, kin.segment_end]),
+                                   np.hstack(want), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(kin.segment_start[world], segs.start_local[world], atol=0)
+        np.testing.assert_allclose(kin.segment_placements()[world], np.eye(4), atol=0)
+        probe = rng.uniform(-1.0, 1.0, robot.nv)
+        np.testing.assert_allclose(np.hstack(kin.segments_at(probe)),
+                                   np.hstack(_pinocchio_segments(robot, data, probe)),
+                                   rtol=0, atol=1e-14)
+        q = kin.advance(q, rng.normal(size=robot.nv), 0.01, robot.lower, robot.upper)
