@@ -47,12 +47,12 @@ def resident_mb() -> float:
         return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def measure(joints: int, obstacles: int, method: str, repeat: int, ticks: int = 5
-            ) -> dict[str, Any]:
+def measure(joints: int, obstacles: int, method: str, repeat: int, ticks: int = 5,
+            plane: str = "xz") -> dict[str, Any]:
     """One configuration's figures: median seconds to make a controller, ``Data`` objects
     made per controller and by its first ``ticks`` ticks (step and integrate), resident MB
-    one controller adds."""
-    bench = step_latency.make_robot(joints)
+    one controller adds. ``plane``: the snakes of ``step_latency.make_robot``."""
+    bench = step_latency.make_robot(joints, plane)
     kin = hk.Kinematics(bench.robot)
     kin.update(bench.q_nominal)
     world = step_latency.scatter_obstacles(
@@ -98,6 +98,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--methods", nargs="+", default=["exact", "hqp"],
                         choices=step_latency.METHODS)
     parser.add_argument("--repeat", type=int, default=3, help="timed controllers (default 3)")
+    parser.add_argument("--plane", default="xz", choices=("xz", "3d"),
+                        help="the snakes' joints: all pitching (xz, default) or pitch and yaw (3d)")
     parser.add_argument("--ticks", type=int, default=5,
                         help="ticks whose Data are counted after the making (default 5)")
     args = parser.parse_args(argv)
@@ -112,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{'in ticks':>9} {'+RSS [MB]':>10}")
     for joints in args.joints:
         for method in args.methods:
-            row = measure(joints, args.obstacles, method, args.repeat, args.ticks)
+            row = measure(joints, args.obstacles, method, args.repeat, args.ticks, args.plane)
             print(f"{row['joints']:>6} {row['obstacles']:>5} {row['method']:>10} "
                   f"{row['median_s']:>9.3f} {row['data_made']:>5} {row['tick_data_made']:>9} "
                   f"{row['resident_added_mb']:>10.0f}", flush=True)

@@ -172,8 +172,9 @@ def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: in
     default :data:`NEAR_FRACTION` of them, at least one), the rest beyond.
 
     Each sphere sits beside a random point of the body, on a random side, its centre along
-    the in-plane normal; a draw is kept only when its clearance to the *whole* body falls in
-    the wanted range (no penetration, no sphere within d_m at the start).
+    the in-plane normal (of a spatial body, ``--plane 3d``: the part of the x-z normal at
+    right angles to the link); a draw is kept only when its clearance to the *whole* body
+    falls in the wanted range (no penetration, no sphere within d_m at the start).
     """
     rng = np.random.default_rng(seed)
     lengths = np.linalg.norm(ends - starts, axis=1)
@@ -191,7 +192,11 @@ def scatter_obstacles(count: int, starts: FloatArray, ends: FloatArray, seed: in
         link = min(int(np.searchsorted(cumulative, s, side="right")) - 1, len(lengths) - 1)
         tangent = (ends[link] - starts[link]) / lengths[link]
         point = starts[link] + (s - cumulative[link]) * tangent
-        normal = np.array([-tangent[2], 0.0, tangent[0]]) * rng.choice([-1.0, 1.0])
+        normal = np.array([-tangent[2], 0.0, tangent[0]])
+        if tangent[1] != 0.0:  # a spatial body (--plane 3d): the part normal to the link
+            normal -= (normal @ tangent) * tangent
+            normal /= np.linalg.norm(normal)
+        normal *= rng.choice([-1.0, 1.0])
         radius = rng.uniform(*RADIUS_RANGE)
         wanted = rng.uniform(low, high)
         center = point + (wanted + radius + LINK_RADIUS) * normal

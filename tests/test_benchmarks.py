@@ -270,13 +270,14 @@ def test_latency_far_cost_compares_like_with_like(method: str,
                                  np.ones(len(obstacles), dtype=bool), 2, 0, 1) is None
 
 
+@pytest.mark.parametrize("plane", ["xz", "3d"])
 @pytest.mark.parametrize("method", ["exact", "hqp"])
-def test_a_planar_controller_makes_no_pinocchio_data(method: str) -> None:
-    """``controller_making.py``'s counts: a controller of a planar chain, with its world
-    and (``hqp``) its hand-over preload, and its first ticks create no Pinocchio ``Data``
-    (each holds nv³ tensors: 4 GB at 500 joints); three at the making before 276ffb0, one
-    before the data was made when read."""
-    row = _benchmark("controller_making").measure(6, 5, method, repeat=1, ticks=5)
+def test_a_snake_controller_makes_no_pinocchio_data(method: str, plane: str) -> None:
+    """``controller_making.py``'s counts: a controller of a snake, planar or spatial, with
+    its world and (``hqp``) its hand-over preload, and its first ticks create no Pinocchio
+    ``Data`` (each holds nv³ tensors: 4 GB at 500 joints); three at the making before
+    276ffb0, one before the data was made when read."""
+    row = _benchmark("controller_making").measure(6, 5, method, repeat=1, ticks=5, plane=plane)
     assert row["data_made"] == 0 and row["tick_data_made"] == 0
 
 
