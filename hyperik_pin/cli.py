@@ -39,6 +39,7 @@ from .atomic import write_text_atomic
 from .exceptions import ConfigError, HyperIKError
 
 if TYPE_CHECKING:
+    from .scenario import Scenario
     from .simulation import RunResult
     from .viz import ReplayFile
 
@@ -372,17 +373,38 @@ def _read_run(path: Path) -> dict[str, Any]:
 
 def _cmd_plot(args: argparse.Namespace, stdout: TextIO) -> int:
     from .plots import require_matplotlib, save_thesis_plots
+    from .snapshots import save_snapshots
 
     require_matplotlib()
     path: Path = args.run
     run = _read_run(path)
     out: Path = args.output if args.output is not None else path.parent
     _check_out_dir(out)
-    written = save_thesis_plots(run, out)
+    scenario = _plot_scenario(args, run)
+    with _staged(out) as stage:  # every file, or none of them
+        staged = save_thesis_plots(run, stage)
+        if scenario is not None:
+            staged.append(save_snapshots(scenario, run, stage / SNAPSHOTS_FILE))
     if not args.quiet:
-        for p in written:
-            stdout.write(f"wrote {p}\n")
+        for p in staged:
+            stdout.write(f"wrote {out / p.name}\n")
+        if scenario is None:
+            print(f"{PROG}: {SNAPSHOTS_FILE} not written: {path} does not record a scenario "
+                  f"file that exists; pass --config CONFIG", file=sys.stderr)
     return 0
+
+
+def _plot_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Scenario | None:
+    """The scenario of ``plot``'s snapshots: ``--config`` (a file that does not load is an
+    error), else the one the run file records if that file still exists, else None."""
+    from .scenario import load_scenario
+
+    if args.config is not None:
+        return load_scenario(args.config)
+    recorded = str(run["scenario_path"].item()) if "scenario_path" in run else ""
+    if not recorded or not Path(recorded).is_file():
+        return None
+    return load_scenario(recorded)
 
 
 def _replay_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Path:
@@ -494,10 +516,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", parents=[common], help="the thesis plots of a saved run",
                           description="Write ee_error.png, joint_angles.png and clearance.png "
-                          "from a run file.")
+                          "from a run file, and snapshots.png when its scenario file is found.")
     plot.add_argument("run", type=Path, metavar="RUN.npz", help="run file of 'hyperik run --out'")
     plot.add_argument("-o", "--output", type=Path, metavar="DIR",
                       help="output folder (default: the run file's folder)")
+    plot.add_argument("--config", type=Path, metavar="CONFIG",
+                      help=f"scenario file of the run, for {SNAPSHOTS_FILE} (default: the one "
+                      "the run file records, if it exists)")
     plot.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
     plot.set_defaults(handler=_cmd_plot)
 

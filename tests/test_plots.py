@@ -150,6 +150,49 @@ def test_plot_command_defaults_to_the_run_folder(saved: Path, tmp_path: Path) ->
     assert all((tmp_path / name).is_file() for name in THESIS_PLOT_FILES)
 
 
+def test_plot_command_redraws_the_snapshots_of_the_recorded_scenario(
+        saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The run file records its scenario file: ``plot`` redraws ``snapshots.png`` from it
+    too, the same figure as :func:`save_snapshots` of that scenario and run."""
+    from hyperik_pin.simulation import load_run
+    from hyperik_pin.snapshots import save_snapshots
+
+    out = tmp_path / "plots"
+    assert main(["plot", str(saved), "-o", str(out)]) == 0
+    assert str(out / "snapshots.png") in capsys.readouterr().out
+    run = load_run(saved)
+    reference = save_snapshots(hk.load_scenario(str(run["scenario_path"].item())), run,
+                               tmp_path / "reference.png")
+    assert (out / "snapshots.png").read_bytes() == reference.read_bytes()
+    assert sorted(p.name for p in out.iterdir()) == sorted([*THESIS_PLOT_FILES, "snapshots.png"])
+
+
+def test_plot_command_without_its_scenario_says_so_and_takes_config(
+        saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A run whose recorded scenario file is gone: the three plots, and a line on stderr
+    that names the missing snapshots and ``--config``; with ``--config`` all four. A
+    ``--config`` that does not load, or is not the run's robot, is an error and writes
+    nothing."""
+    arrays = dict(np.load(saved, allow_pickle=False))
+    arrays["scenario_path"] = np.array(str(tmp_path / "moved.yaml"))
+    moved = tmp_path / "moved_run.npz"
+    np.savez(moved, **arrays)
+    three, four = tmp_path / "three", tmp_path / "four"
+    assert main(["plot", str(moved), "-o", str(three)]) == 0
+    captured = capsys.readouterr()
+    assert sorted(p.name for p in three.iterdir()) == sorted(THESIS_PLOT_FILES)
+    assert "snapshots.png not written" in captured.err and "--config" in captured.err
+    config = ROOT / "configs" / "prototype5.yaml"
+    assert main(["plot", str(moved), "-o", str(four), "--config", str(config)]) == 0
+    assert (four / "snapshots.png").read_bytes().startswith(PNG_MAGIC)
+    for bad, fragment in ((tmp_path / "absent.yaml", "absent.yaml"),
+                          (ROOT / "configs" / "torus13.yaml", "not a run of this scenario")):
+        target = tmp_path / f"none_{bad.stem}"
+        assert main(["plot", str(moved), "-o", str(target), "--config", str(bad)]) != 0
+        assert fragment in capsys.readouterr().err
+        assert not target.exists() or list(target.iterdir()) == []
+
+
 def test_plot_command_refuses_a_missing_file(tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plot", str(tmp_path / "nothing.npz")]) == 2
