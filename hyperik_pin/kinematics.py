@@ -263,8 +263,8 @@ class Kinematics:
         self._pin = pin
         self.robot = robot
         # Pinocchio's Data, made when first needed (data): its size and making grow as nv³
-        # (0.36 s and 266 MB resident at 200 joints, about 4 GB at 500), and a planar
-        # chain's ticks never read it
+        # (0.36 s and 266 MB resident at 200 joints, about 4 GB at 500), and a serial
+        # chain's ticks (planar or spatial, its tip on one of its joints) never read it
         self._data: Any = None
         self._data_stale = False  # a planar update leaves Pinocchio's data for when it is read
         segs = robot.segments
