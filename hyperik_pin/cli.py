@@ -401,10 +401,14 @@ def _plot_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Scenario | 
 
     if args.config is not None:
         return load_scenario(args.config)
+    recorded = _recorded_scenario(run)
+    return load_scenario(recorded) if recorded is not None and recorded.is_file() else None
+
+
+def _recorded_scenario(run: dict[str, Any]) -> Path | None:
+    """The scenario file a run file records, or None."""
     recorded = str(run["scenario_path"].item()) if "scenario_path" in run else ""
-    if not recorded or not Path(recorded).is_file():
-        return None
-    return load_scenario(recorded)
+    return Path(recorded) if recorded else None
 
 
 def _replay_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Path:
@@ -412,10 +416,11 @@ def _replay_scenario(args: argparse.Namespace, run: dict[str, Any]) -> Path:
     if args.config is not None:
         config: Path = args.config
         return config
-    if "scenario_path" not in run:
+    recorded = _recorded_scenario(run)
+    if recorded is None:
         raise HyperIKError(f"{args.run}: the run file does not record its scenario file; "
                            "pass --config CONFIG")
-    return Path(str(run["scenario_path"].item()))
+    return recorded
 
 
 def _cmd_replay(args: argparse.Namespace, stdout: TextIO) -> int:

@@ -328,23 +328,21 @@ class Controller:
         """Load now what ``hqp``'s hand-over to the Python cascade runs (the rows formed
         from Python, the cascade's active set and its backend), which a run takes only on
         a tick the compiled cascade cannot finish: else that tick loads them (121 ms at 200
-        joints and 100 spheres, measured). The rows are formed with the kinematics at the
-        middle of the limits, which are then brought back to the q they had (a second
-        Kinematics would cost more than the rest: 1.1 s at 200 joints), and two small
-        problems of this robot's size, which take the backend (a level of more than
-        ``ACTIVE_SET_ROWS`` rows) and the active set, go to a solver of its own with
-        ``qp``'s backend and default options: the kernels are the process's, and the
-        controller's solver and warm starts are left as they are."""
+        joints and 100 spheres, measured). The rows come from a kinematics of its own at
+        the middle of the limits (2.6 ms to make at 200 joints: it makes no Pinocchio
+        ``Data`` for a serial chain), and two small problems of this robot's size, which
+        take the backend (a level of more than ``ACTIVE_SET_ROWS`` rows) and the active
+        set, go to a solver of its own with ``qp``'s backend and default options: the
+        kernels are the process's, and the controller's kinematics, solver and warm starts
+        are left as they are."""
         fixed = self._fixed_inputs()
         if not fixed.compiled:
             return
-        kin, n = self.kinematics, self.robot.nv
-        was = kin.q.copy()
+        kin, n = Kinematics(self.robot), self.robot.nv
         kin.update(self._mid.copy())
         state = self.distances.state(kin.segment_start, kin.segment_end)
         limits, near, tip = self._kernel_inputs(kin, state, kin.tip_position.copy(),
                                                 np.zeros(3), fixed)
-        kin.update(was)
         scratch = HierarchicalQPSolver(backend=qp.backend_name)
         joint_bounds(*limits)  # the Python cascade's, with the compiled one switched off
         stack_rows(*near, False, True, *tip)  # type: ignore[call-arg]

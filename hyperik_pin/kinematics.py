@@ -11,6 +11,7 @@ made and formed only when read: its tensors grow as nv³ (4 GB at 500 joints).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -146,7 +147,8 @@ class PlanarSegments:
 
     def __init__(self, chain: SerialChainFK, seg_index: np.ndarray, start_local: FloatArray,
                  end_local: FloatArray, tip_joint: int = -1,
-                 tip_local: FloatArray | None = None) -> None:
+                 tip_placement: FloatArray | None = None) -> None:
+        """``tip_placement``: the tip frame's (4, 4) in joint ``tip_joint`` (0-based)."""
         r1 = chain.placement[0, :3, :3]
         maps = np.stack([r1, r1 @ chain.skew[0], r1 @ chain.skew2[0]])  # (3, 3, 3)
         self.base = chain.placement[0, :3, 3].copy()
@@ -158,10 +160,12 @@ class PlanarSegments:
         for vectors, local in ((self.starts, start_local), (self.ends, end_local)):
             vectors[:, fixed] = 0.0
             vectors[0, fixed] = np.asarray(local, dtype=float)[fixed]
-        #: The tip: its joint (0-based, -1: none) and its point's three vectors (3, 3).
+        #: The tip: its joint (0-based, -1: none), its point's three vectors (3, 3) and
+        #: its rotation's three matrices (3, 3, 3).
         self.tip_joint = int(tip_joint)
-        self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, np.zeros(3) if tip_local is None
-                                                  else np.asarray(tip_local, dtype=float)))
+        tip = np.eye(4) if tip_placement is None else np.asarray(tip_placement, dtype=float)
+        self.tip = np.ascontiguousarray(np.einsum("bij,j->bi", maps, tip[:3, 3]))
+        self.tip_rotation_maps = maps @ tip[:3, :3]
         #: The joints' common axis in the world (3,): the first joint's, R_1 a.
         self.axis = r1 @ chain.axes[0]
         n_seg = self.seg_index.shape[0]
@@ -174,25 +178,36 @@ class PlanarSegments:
         """(starts, ends) of every segment, shapes (L, 3), at ``q`` (compiled)."""
         return planar_segments(q, self.base, self.steps, self.starts, self.ends, self.seg_index)
 
-    def with_tip(self, q: FloatArray, jacobian: FloatArray) -> tuple[FloatArray, FloatArray,
-                                                                    FloatArray]:
-        """(starts, ends, tip position (3,)) at ``q`` [m], and the world-frame joint
-        Jacobians into ``jacobian`` (6, n), in one compiled call."""
+    def with_tip(self, q: FloatArray, jacobian: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, FloatArray, None]:
+        """(starts, ends, tip position (3,), None: the tip's rotation is
+        :meth:`tip_rotation`, when read) at ``q`` [m], and the world-frame joint Jacobians
+        into ``jacobian`` (6, n), in one compiled call (:meth:`ChainKinematics.with_tip`'s
+        outputs)."""
         starts, ends, tip = self._outputs.take()
         planar_kinematics(q, self.base, self.steps, self.starts, self.ends, self.seg_index,
                           self.tip, self.tip_joint, self.axis, starts, ends, tip, jacobian)
-        return starts, ends, tip
+        return starts, ends, tip, None
 
     def step_with_tip(self, q: FloatArray, qdot: FloatArray, dt: float, lower: FloatArray,
                       upper: FloatArray, jacobian: FloatArray
-                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """(q_next, starts, ends, tip position) of :meth:`with_tip` at the Euler step
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, None]:
+        """(q_next, starts, ends, tip position, None) of :meth:`with_tip` at the Euler step
         ``q_next = euler_step(q, qdot, dt, lower, upper)``, in one compiled call."""
         q_next, starts, ends, tip = self._step_outputs.take()
         planar_step(q, qdot, dt, lower, upper, self.base, self.steps, self.starts, self.ends,
                     self.seg_index, self.tip, self.tip_joint, self.axis, q_next, starts, ends,
                     tip, jacobian)
-        return q_next, starts, ends, tip
+        return q_next, starts, ends, tip, None
+
+    def tip_rotation(self, q: FloatArray) -> FloatArray:
+        r"""The tip frame's rotation (3, 3) at ``q``:
+        :math:`R_1 (I + \sin\theta_k K + (1 - \cos\theta_k) K^2) R_f` with
+        :math:`\theta = \mathrm{cumsum}(q)`, k the tip's joint and :math:`R_f` the frame's
+        rotation in it."""
+        theta = float(np.cumsum(q[:self.tip_joint + 1])[-1])  # as the kernel sums them
+        maps = self.tip_rotation_maps
+        return maps[0] + math.sin(theta) * maps[1] + (1.0 - math.cos(theta)) * maps[2]
 
 
 class ChainKinematics:
@@ -279,8 +294,8 @@ class Kinematics:
         # data.J: Pinocchio's joint Jacobians, one view of the same memory for good (made
         # with the data)
         self._joint_jacobian_view: FloatArray | None = None
-        # the planar kernel's joint Jacobians (the same layout), written by every update
-        self._planar_jacobian = np.zeros((6, robot.nv), order="F")
+        # the chain kernels' joint Jacobians (the same layout), written by every update
+        self._chain_jacobian = np.zeros((6, robot.nv), order="F")
         self._rotations = np.zeros((segs.count, 3, 3))
         self._translations = np.zeros((segs.count, 3))
         self._chain = (SerialChainFK(robot.model)
@@ -289,8 +304,8 @@ class Kinematics:
         # that the chain's own forward kinematics do not cover
         self._probe_data = robot.model.createData() if self._chain is None else None
         self._seg_index = np.array(self._seg_joints, dtype=int) - 1
-        self._planar = None
-        self._spatial = None
+        self._planar: PlanarSegments | None = None
+        self._spatial: ChainKinematics | None = None
         # the tip rides on its joint: its position comes with the segments when that joint
         # is one of the chain's (in a serial chain, joint id k is joint k - 1)
         frame = robot.model.frames[robot.tip_frame_id]
@@ -298,16 +313,18 @@ class Kinematics:
         if self._chain is not None and self._chain.planar:
             self._planar = PlanarSegments(self._chain, self._seg_index, segs.start_local,
                                           segs.end_local, tip_joint,
-                                          frame.placement.translation)
+                                          frame.placement.homogeneous)
         elif self._chain is not None and tip_joint >= 0:
             self._spatial = ChainKinematics(self._chain, self._seg_index, segs.start_local,
                                             segs.end_local, tip_joint,
                                             frame.placement.homogeneous)
+        #: The compiled kinematics every update takes, tip included (None: Pinocchio's).
+        self._fast = (self._planar if self._planar is not None and tip_joint >= 0
+                      else self._spatial)
         self._rotation_stale = False
         #: The joints that move the tip, shape (nv,) (the compiled tick forms the tip's
         #: Jacobian rows from :attr:`joint_jacobian` with it).
-        self.tip_support = robot.joint_support(
-            int(robot.model.frames[robot.tip_frame_id].parentJoint))
+        self.tip_support = robot.joint_support(int(frame.parentJoint))
 
     def update(self, q: FloatArray, *, copy: bool = True) -> None:
         """Forward kinematics and all joint Jacobians at ``q`` [rad], shape (nv,).
@@ -317,18 +334,10 @@ class Kinematics:
         self._tip_jacobian = None  # formed when read (tip_jacobian)
         # world-frame joint Jacobians, [v at the world origin; omega], (6, nv), valid until
         # the next update: the planar kernel's, or a view of Pinocchio's data
-        if self._planar is not None and self._planar.tip_joint >= 0:
-            # Pinocchio's data and the tip's rotation only when read (data, tip_rotation)
-            self.segment_start, self.segment_end, self.tip_position = self._planar.with_tip(
-                self.q, self._planar_jacobian)
-            self.joint_jacobian = self._planar_jacobian
-            self._data_stale = self._rotation_stale = True
-            return
-        if self._spatial is not None:  # Pinocchio's data only when read (data)
+        if self._fast is not None:  # Pinocchio's data only when read (data)
             (self.segment_start, self.segment_end, self.tip_position,
-             self._tip_rotation) = self._spatial.with_tip(self.q, self._planar_jacobian)
-            self.joint_jacobian = self._planar_jacobian
-            self._data_stale, self._rotation_stale = True, False
+             rotation) = self._fast.with_tip(self.q, self._chain_jacobian)
+            self._took_fast(rotation)
             return
         data = self._made_data()
         self._pin.computeJointJacobians(self.robot.model, data, self.q)
@@ -358,26 +367,26 @@ class Kinematics:
                 upper: FloatArray) -> FloatArray:
         """:meth:`update` at the Euler step ``euler_step(q, qdot, dt, lower, upper)``
         (float64 (n,) arrays, else ValueError; ``Controller.integrate``'s step), which it
-        returns: one compiled call for a planar chain."""
-        if self._planar is not None and self._planar.tip_joint >= 0:
-            self._tip_jacobian = None
-            (self.q, self.segment_start, self.segment_end,
-             self.tip_position) = self._planar.step_with_tip(q, qdot, dt, lower, upper,
-                                                             self._planar_jacobian)
-            self.joint_jacobian = self._planar_jacobian
-            self._data_stale = self._rotation_stale = True
-            return self.q
-        if self._spatial is not None:
+        returns: one compiled call for a serial chain."""
+        if self._fast is not None:
             self._tip_jacobian = None
             (self.q, self.segment_start, self.segment_end, self.tip_position,
-             self._tip_rotation) = self._spatial.step_with_tip(q, qdot, dt, lower, upper,
-                                                               self._planar_jacobian)
-            self.joint_jacobian = self._planar_jacobian
-            self._data_stale, self._rotation_stale = True, False
+             rotation) = self._fast.step_with_tip(q, qdot, dt, lower, upper,
+                                                  self._chain_jacobian)
+            self._took_fast(rotation)
             return self.q
         q_next = euler_step(q, qdot, dt, lower, upper)
         self.update(q_next, copy=False)
         return q_next
+
+    def _took_fast(self, rotation: FloatArray | None) -> None:
+        """After a compiled chain update: its joint Jacobians, Pinocchio's data stale, and
+        the tip's rotation (None: the planar chain's, formed when read)."""
+        self.joint_jacobian = self._chain_jacobian
+        self._data_stale = True
+        self._rotation_stale = rotation is None
+        if rotation is not None:
+            self._tip_rotation = rotation
 
     def _made_data(self) -> Any:
         """Pinocchio's ``Data``, made on the first call, and marked stale then (the
@@ -413,18 +422,11 @@ class Kinematics:
     @property
     def tip_rotation(self) -> FloatArray:
         """Rotation of the tip frame in the world, (3, 3), at :attr:`q`. A planar chain's
-        (its updates leave it stale) is its closed form,
-        :math:`R_1 (I + \\sin\\theta_k K + (1 - \\cos\\theta_k) K^2) R_f` with
-        :math:`\\theta = \\mathrm{cumsum}(q)`, k the tip's joint and :math:`R_f` the
-        frame's placement in it: no Pinocchio ``Data``."""
+        (its updates leave it stale) is its closed form (:meth:`PlanarSegments.tip_rotation`):
+        no Pinocchio ``Data``."""
         if self._rotation_stale:
-            chain = self._chain
-            assert chain is not None and self._planar is not None  # only planar updates
-            k = self._planar.tip_joint
-            theta = np.cumsum(self.q[:k + 1])[k]  # as the kernel sums them
-            joint = chain.placement[0, :3, :3] @ chain._rotations(np.array([theta]))[0]
-            frame = self.robot.model.frames[self.robot.tip_frame_id]
-            self._tip_rotation = joint @ frame.placement.rotation
+            assert self._planar is not None  # only planar updates leave it stale
+            self._tip_rotation = self._planar.tip_rotation(self.q)
             self._rotation_stale = False
         return self._tip_rotation
 
