@@ -1,6 +1,6 @@
 """What making a controller costs as the robot grows: time, Pinocchio ``Data`` objects, memory.
 
-For the latency benchmark's planar snakes (``step_latency.make_robot``) of N joints with
+For the latency benchmark's snakes (``step_latency.make_robot``, ``--plane``) of N joints with
 its default scatter of O spheres, this makes ``--repeat`` controllers in turn per method
 and prints the median time to make one [s], how many Pinocchio ``Data`` objects the making
 created and how many its first ``--ticks`` control ticks then created (``Model.createData``
@@ -53,13 +53,8 @@ def measure(joints: int, obstacles: int, method: str, repeat: int, ticks: int = 
     made per controller and by its first ``ticks`` ticks (step and integrate), resident MB
     one controller adds. ``plane``: the snakes of ``step_latency.make_robot``."""
     bench = step_latency.make_robot(joints, plane)
-    kin = hk.Kinematics(bench.robot)
-    kin.update(bench.q_nominal)
-    world = step_latency.scatter_obstacles(
-        obstacles, kin.segment_start, kin.segment_end,
-        seed=step_latency.world_seed(0, joints, obstacles, None))
-    target = step_latency.circle_target(kin.tip_position.copy())
-    del kin
+    world = bench.world(obstacles, step_latency.world_seed(0, joints, obstacles, None))
+    target = bench.target()
     settings = hk.ControllerSettings(dt=step_latency.DT)
 
     def make() -> hk.Controller:
@@ -98,8 +93,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--methods", nargs="+", default=["exact", "hqp"],
                         choices=step_latency.METHODS)
     parser.add_argument("--repeat", type=int, default=3, help="timed controllers (default 3)")
-    parser.add_argument("--plane", default="xz", choices=("xz", "3d"),
-                        help="the snakes' joints: all pitching (xz, default) or pitch and yaw (3d)")
+    step_latency.add_plane_argument(parser)
     parser.add_argument("--ticks", type=int, default=5,
                         help="ticks whose Data are counted after the making (default 5)")
     args = parser.parse_args(argv)

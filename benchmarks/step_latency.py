@@ -129,12 +129,25 @@ class Row:
 
 @dataclass(frozen=True)
 class BenchRobot:
-    """A benchmark snake: its URDF, our model and its nominal curled posture (N,) [rad]."""
+    """A benchmark snake: its URDF, our model, its nominal curled posture (N,) [rad], and
+    there its segments (L, 3) and tip position (3,) [m], which place its worlds
+    (:meth:`world`) and its target (:meth:`target`)."""
 
     joints: int
     urdf: Path
     robot: hk.RobotModel
     q_nominal: FloatArray
+    segment_start: FloatArray
+    segment_end: FloatArray
+    tip: FloatArray
+
+    def world(self, count: int, seed: int, near_count: int | None = None) -> tuple[hk.Obstacle, ...]:
+        """:func:`scatter_obstacles` beside the nominal body."""
+        return scatter_obstacles(count, self.segment_start, self.segment_end, seed, near_count)
+
+    def target(self) -> TargetFunction:
+        """:func:`circle_target` through the nominal tip."""
+        return circle_target(self.tip)
 
 
 # ------------------------------------------------------------------------ set-up
@@ -149,7 +162,17 @@ def make_robot(joints: int, plane: str = "xz") -> BenchRobot:
     angle = CURL / joints
     if angle >= JOINT_LIMIT - 0.1:  # keep the nominal posture off the joint-limit band
         raise ValueError(f"{joints} joints: nominal angle {angle:.3f} rad is too close to the limit")
-    return BenchRobot(joints, urdf, robot, np.full(joints, angle))
+    q_nominal = np.full(joints, angle)
+    kin = hk.Kinematics(robot)
+    kin.update(q_nominal)
+    return BenchRobot(joints, urdf, robot, q_nominal, kin.segment_start.copy(),
+                      kin.segment_end.copy(), kin.tip_position.copy())
+
+
+def add_plane_argument(parser: argparse.ArgumentParser) -> None:
+    """``--plane``, the snakes' joints (:func:`make_robot`)."""
+    parser.add_argument("--plane", default="xz", choices=("xz", "3d"),
+                        help="the snakes' joints: all pitching (xz, default) or pitch and yaw (3d)")
 
 
 def pair_clearance(centers: FloatArray, radii: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
@@ -517,8 +540,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--rounds", type=int, default=10,
                         help="the configurations of one joint count (pink's included) run in turn, "
                              "in this many slices of their ticks (default 10)")
-    parser.add_argument("--plane", default="xz", choices=("xz", "3d"),
-                        help="the snakes' joints: all pitching (xz, default) or pitch and yaw (3d)")
+    add_plane_argument(parser)
     parser.add_argument("--pink-solver", default="daqp", choices=("daqp", "proxqp"))
     parser.add_argument("--qp-backend", help="backend of our hqp (default: ControllerSettings' default)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the obstacle placement")
@@ -564,16 +586,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     for joints in args.joints:
         bench = make_robot(joints, args.plane)
-        kin = hk.Kinematics(bench.robot)
-        kin.update(bench.q_nominal)
-        target = circle_target(kin.tip_position.copy())
+        target = bench.target()
         pink_runner = PinkRunner(bench, target, args.pink_solver)
         ours: dict[tuple[int, str], OurRunner] = {}
         worlds: dict[int, tuple[hk.Obstacle, ...]] = {}
         for count in args.obstacles:
-            worlds[count] = obstacles = scatter_obstacles(
-                count, kin.segment_start, kin.segment_end,
-                seed=world_seed(args.seed, joints, count, args.near), near_count=args.near)
+            worlds[count] = obstacles = bench.world(
+                count, world_seed(args.seed, joints, count, args.near), args.near)
             for method in args.methods:
                 ours[count, method] = OurRunner(bench, obstacles, method, target, args.qp_backend)
         interleave([pink_runner, *ours.values()], args.ticks, args.warmup, args.rounds)

@@ -109,10 +109,7 @@ def _small_world(near: int, count: int, seed: int = 3):  # type: ignore[no-untyp
     bench = step_latency.make_robot(6)
     kin = hk.Kinematics(bench.robot)
     kin.update(bench.q_nominal)
-    target = step_latency.circle_target(kin.tip_position.copy())
-    obstacles = step_latency.scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                               seed=seed, near_count=near)
-    return step_latency, bench, kin, target, obstacles
+    return step_latency, bench, kin, bench.target(), bench.world(count, seed, near)
 
 
 @pytest.mark.parametrize("method", ["exact", "hqp"])
@@ -149,13 +146,10 @@ def test_latency_worlds_with_fixed_near_count_are_nested() -> None:
     share every count draws a world of its own."""
     step_latency = _step_latency()
     bench = step_latency.make_robot(12)
-    kin = hk.Kinematics(bench.robot)
-    kin.update(bench.q_nominal)
-    starts, ends = kin.segment_start, kin.segment_end
+    starts, ends = bench.segment_start, bench.segment_end
 
     def world(count: int, near: int | None) -> tuple[hk.Obstacle, ...]:
-        seed = step_latency.world_seed(0, 12, count, near)
-        return step_latency.scatter_obstacles(count, starts, ends, seed=seed, near_count=near)
+        return bench.world(count, step_latency.world_seed(0, 12, count, near), near)
 
     small, large = world(20, 2), world(100, 2)
     for a, b in zip(small, large[:20], strict=True):

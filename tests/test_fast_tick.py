@@ -1497,11 +1497,8 @@ else:  # the latency benchmark's robot and world, under hqp, a given number of t
     from hyperik_pin.tasks import PoseTask
     joints, count, ticks = (int(a) for a in sys.argv[4:7])
     bench = sl.make_robot(joints)
-    kin = hk.Kinematics(bench.robot)
-    kin.update(bench.q_nominal)
-    world = sl.scatter_obstacles(count, kin.segment_start, kin.segment_end,
-                                 seed=sl.world_seed(0, joints, count, None))
-    controller = hk.Controller(bench.robot, world, sl.circle_target(kin.tip_position.copy()),
+    world = bench.world(count, sl.world_seed(0, joints, count, None))
+    controller = hk.Controller(bench.robot, world, bench.target(),
                                "hqp", hk.ControllerSettings(dt=sl.DT),
                                PoseTask(position_axes=(0, 2), gain=10.0))
     q, times = bench.q_nominal.copy(), sl.DT * np.arange(ticks)
